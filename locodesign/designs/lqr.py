@@ -1,0 +1,120 @@
+"""LQR, built three independent ways that check each other.
+
+Minimise ``int x'Qx + u'Ru dt`` with ``u = -K x``:
+
+- ``solver = "riccati"``: the stabilising solution P of
+  ``A'P + PA - P B R^-1 B'P + Q = 0`` (scipy), ``K = R^-1 B'P``;
+- ``solver = "cvxpy"``: the H2 / LMI form of DESIGN.md (Boyd et al. 1994),
+  solved by Clarabel, ``K = W Q^-1``;
+- ``solver = "casadi"``: ``min_K trace(P(K) X0)`` where ``P(K)`` solves the
+  closed-loop Lyapunov equation ``(A-BK)'P + P(A-BK) + Q + K'RK = 0``,
+  differentiated by CasADi and solved by IPOPT from the place-free start
+  ``K = 0`` shifted to stability.
+
+Weights come from the problem file: ``Q`` (diagonal list or full matrix),
+``R``, and ``output_weights = {v1 = w, coupler_deflection = w}`` which adds
+``w C_y' C_y`` for each named output.  Every solver's certificate is the
+Riccati residual of its own K re-evaluated in numpy.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
+
+from ..design import Certificate, Design, SolverInfo
+from ..errors import ProblemError
+from ..modal import modal_table, rigid_tolerance
+from ..plant import Plant
+from ..problem import weight_matrix
+
+RICCATI_TOL = 1e-8
+
+
+def lqr_weights(plant: Plant, spec) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, R)`` from a spec's ``Q``, ``R`` and ``output_weights``."""
+    n, m = plant.n_states, plant.n_inputs
+    Q = np.eye(n) if spec.Q is None and not getattr(spec, "output_weights", None) else np.zeros((n, n))
+    if spec.Q is not None:
+        Q = weight_matrix(spec.Q, n, "Q", positive=False)
+    for output, w in (getattr(spec, "output_weights", None) or {}).items():
+        C = plant.output_matrix(output)
+        Q = Q + w * C.T @ C
+    return Q, weight_matrix(spec.R, m, "R", positive=True)
+
+
+def riccati_gain(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """``(K, P)`` of continuous-time LQR from the stabilising ARE solution."""
+    P = solve_continuous_are(A, B, Q, R)
+    P = 0.5 * (P + P.T)
+    return np.linalg.solve(R, B.T @ P), P
+
+
+def riccati_certificate(A, B, Q, R, K) -> Certificate:
+    """Re-check any K against LQR optimality, in numpy.
+
+    P is recomputed from K alone (closed-loop Lyapunov equation), then
+    ``K - R^-1 B'P`` (stationarity) and the ARE residual are measured,
+    relative to ``|K|`` and ``|Q| + |P B R^-1 B' P|``.
+    """
+    Acl = A - B @ K
+    table = modal_table(np.linalg.eigvals(Acl), tol=rigid_tolerance(Acl))
+    sa = table.spectral_abscissa
+    if not sa < 0 or table.rigid_body_modes:
+        return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,
+                           "closed loop not asymptotically stable: K is not the stabilising LQR gain")
+    P = solve_continuous_lyapunov(Acl.T, -(Q + K.T @ R @ K))
+    P = 0.5 * (P + P.T)
+    gain_residual = np.linalg.norm(K - np.linalg.solve(R, B.T @ P)) / max(np.linalg.norm(K), 1e-300)
+    quad = P @ B @ np.linalg.solve(R, B.T @ P)
+    are = A.T @ P + P @ A - quad + Q
+    are_residual = np.linalg.norm(are) / max(np.linalg.norm(Q) + np.linalg.norm(quad), 1e-300)
+    passed = gain_residual <= 1e-6 and are_residual <= 1e-6
+    return Certificate("riccati", bool(passed), {"riccati_residual": float(are_residual),
+                                                 "gain_residual": float(gain_residual), "spectral_abscissa": sa},
+                       1e-6, "P from the closed-loop Lyapunov equation of K; residuals of the ARE and of "
+                       "K = R^-1 B'P, relative")
+
+
+def lqr(plant: Plant, spec, box=None) -> Design:
+    """LQR state feedback by the solver the spec names."""
+    try:
+        Q, R = lqr_weights(plant, spec)
+    except ProblemError as e:
+        raise ProblemError(e.message, key=e.key) from None
+    A, B = np.asarray(plant.A), np.asarray(plant.B)
+    solve = {"riccati": _by_riccati, "cvxpy": _by_cvxpy, "casadi": _by_casadi}[spec.solver]
+    try:
+        K, solver, details = solve(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as e:
+        return Design(spec.name, spec.method, plant, "failed", None, SolverInfo(spec.solver, "error"),
+                      message=f"{type(e).__name__}: {e} (is every mode of (A, B) detectable through Q?)")
+    if K is None:
+        return Design(spec.name, spec.method, plant, "failed", None, solver, message=details.get("message", ""))
+    cert = riccati_certificate(A, B, Q, R, K)
+    status = "ok" if cert.passed else "failed"
+    message = "" if cert.passed else "the returned gain fails the numpy Riccati re-check"
+    return Design(spec.name, spec.method, plant, status, K, solver, cert, message,
+                  details=dict(details, Q=Q, R=R))
+
+
+def _by_riccati(A, B, Q, R):
+    start = time.perf_counter()
+    K, P = riccati_gain(A, B, Q, R)
+    return K, SolverInfo("scipy.linalg.solve_continuous_are", "solved", None, time.perf_counter() - start), {"P": P}
+
+
+def _by_cvxpy(A, B, Q, R):
+    from .lmi import h2_state_feedback
+
+    result = h2_state_feedback(A[None], B, Q, R, B1=np.eye(A.shape[0]))
+    return result.K, result.solver, {"h2_cost": result.cost, "message": result.message,
+                                     "lmi_certificate": result.certificate}
+
+
+def _by_casadi(A, B, Q, R):
+    from .lqr_casadi import lqr_by_lyapunov
+
+    return lqr_by_lyapunov(A, B, Q, R)

@@ -1,0 +1,144 @@
+"""The modal table: eigenvalue, damping, frequency, as MATLAB's ``damp``.
+
+Conventions (MATLAB ``damp``): natural frequency ``wn = |s|``, damping
+``zeta = -cos(angle(s))`` (so an unstable real pole has -1, a stable real
+pole +1), a discrete pole ``z`` is mapped through ``s = log(z)/dt``, rows are
+sorted by frequency and a conjugate pair lists ``+imag`` first.
+
+A pole with ``|s|`` below a tolerance is a rigid-body (integrator) mode: the
+train's position.  It is labelled ``"rigid-body"``, shown as exactly 0 and
+has no damping (``nan``, ``null`` in JSON), rather than the meaningless
+damping 1 of a roundoff-sized real number.  The table's data and its printed
+form come from the same arrays, so they cannot disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+RIGID_BODY = "rigid-body"
+REAL = "real"
+OSCILLATORY = "oscillatory"
+
+
+def rigid_tolerance(A: np.ndarray) -> float:
+    """|s| below which a continuous pole of ``A`` counts as rigid-body.
+
+    A defective zero eigenvalue (a double integrator, as the train without
+    friction) is computed as about ``sqrt(eps) |A|`` ~ 1e-8 |A|, so the
+    tolerance sits above that; a real mode of 1e-7 1/s (a time constant of
+    four months) is rigid for every purpose here.
+    """
+    return 1e-7 * max(1.0, float(np.linalg.norm(A, 1)))
+
+
+@dataclass(frozen=True)
+class ModalTable:
+    """Poles with their damping, frequency and kind, sorted by frequency.
+
+    Attributes
+    ----------
+    poles : ndarray of complex
+        Continuous-time poles ``s`` (rad/s); rigid-body modes are exactly 0.
+    damping : ndarray
+        ``-cos(angle(s))``; ``nan`` for rigid-body modes.
+    frequency : ndarray
+        ``|s|`` in rad/s.
+    kind : tuple of str
+        ``"rigid-body"``, ``"real"`` or ``"oscillatory"`` per row.
+    z : ndarray of complex or None
+        The discrete poles the table came from, when ``dt`` was given.
+    dt : float or None
+    """
+
+    poles: np.ndarray
+    damping: np.ndarray
+    frequency: np.ndarray
+    kind: tuple[str, ...]
+    z: np.ndarray | None = None
+    dt: float | None = None
+
+    def __post_init__(self):
+        for name in ("poles", "damping", "frequency", "z"):
+            value = getattr(self, name)
+            if value is not None:
+                value = np.array(value)
+                value.setflags(write=False)
+                object.__setattr__(self, name, value)
+
+    def __len__(self) -> int:
+        return len(self.poles)
+
+    @property
+    def moving(self) -> np.ndarray:
+        """Mask of the modes that are not rigid-body."""
+        return np.array([k != RIGID_BODY for k in self.kind], dtype=bool)
+
+    @property
+    def rigid_body_modes(self) -> int:
+        return int(np.sum(~self.moving))
+
+    @property
+    def spectral_abscissa(self) -> float:
+        """Largest real part over the non-rigid modes (``nan`` if there are none)."""
+        moving = self.poles[self.moving]
+        return float(moving.real.max()) if len(moving) else float("nan")
+
+    @property
+    def min_damping(self) -> float:
+        """Smallest damping over the non-rigid modes."""
+        moving = self.damping[self.moving]
+        return float(moving.min()) if len(moving) else float("nan")
+
+    def rows(self) -> list[dict]:
+        """One dict per row: ``real, imag, damping, frequency, kind`` (JSON-ready)."""
+        return [
+            {"real": float(s.real), "imag": float(s.imag),
+             "damping": None if np.isnan(d) else float(d), "frequency": float(w), "kind": k}
+            for s, d, w, k in zip(self.poles, self.damping, self.frequency, self.kind)
+        ]
+
+
+def modal_table(poles, dt: float | None = None, tol: float | None = None) -> ModalTable:
+    """The MATLAB-``damp`` table of a set of poles.
+
+    Parameters
+    ----------
+    poles : array_like of complex
+        Eigenvalues (continuous, or discrete when ``dt`` is given).
+    dt : float, optional
+        Sample time in s; discrete poles are mapped by ``s = log(z)/dt``.
+    tol : float, optional
+        ``|s|`` below which a mode is rigid-body (default 1e-7, see :func:`rigid_tolerance`).
+
+    Returns
+    -------
+    ModalTable
+
+    Examples
+    --------
+    >>> t = modal_table([-1.0, 0.5, -0.1 + 1j, -0.1 - 1j])
+    >>> t.damping.round(4).tolist(), t.kind
+    ([-1.0, 1.0, 0.0995, 0.0995], ('real', 'real', 'oscillatory', 'oscillatory'))
+    """
+    z = None
+    poles = np.asarray(poles, dtype=complex).ravel()
+    if dt is not None:
+        z = poles
+        poles = np.log(poles.astype(complex)) / dt
+    tol = 1e-7 if tol is None else tol
+    frequency = np.abs(poles)
+    rigid = frequency < tol
+    # Clean roundoff: a real pole carries a zero imaginary part exactly.
+    s = np.where(np.abs(poles.imag) <= 1e-12 * np.maximum(frequency, 1e-300), poles.real + 0j, poles)
+    s = np.where(rigid, 0j, s)
+    frequency = np.where(rigid, 0.0, frequency)
+    with np.errstate(invalid="ignore"):
+        damping = np.where(rigid, np.nan, -np.cos(np.angle(s)))
+    kind = np.where(rigid, RIGID_BODY, np.where(s.imag != 0, OSCILLATORY, REAL))
+    # Sort by frequency, then +imag before -imag within a pair (as the paper prints).
+    order = np.lexsort((-s.imag, np.round(frequency, 12)))
+    return ModalTable(s[order], damping[order], frequency[order], tuple(kind[order].tolist()),
+                      None if z is None else z[order], dt)

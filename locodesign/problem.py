@@ -1,0 +1,443 @@
+"""Problem files: TOML -> a validated :class:`Problem`.
+
+The keys are the contract in DESIGN.md.  Every section and every design
+method is a pydantic model with ``extra="forbid"``, so an unknown key, a wrong
+type or a non-physical value is refused with the file, the key path
+(``design[2].R``) and what was expected, as one :class:`ProblemError`.
+Checks that need the plant's size (the length of ``x0``, the shape of ``Q``,
+the number of poles) run after the plant is built, with the same kind of error.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .errors import ProblemError
+from .plant import Plant
+from .uncertainty import Box, Interval
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+Matrix = Union[float, list[float], list[list[float]]]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+
+
+# -- sections ---------------------------------------------------------------------
+class PlantSpec(_Spec):
+    """``[plant]``: paper Table 1 by default; ``masses`` / ``k`` lists make a train."""
+
+    M1: Positive | None = None
+    M2: Positive | None = None
+    masses: list[Positive] | None = Field(None, min_length=1)
+    k: Positive | list[Positive] = 5.0
+    mu: NonNegative = 0.002
+    g: Positive = 9.8
+    coupler_damping: NonNegative | list[NonNegative] = 0.0
+    powered: list[Annotated[int, Field(ge=0)]] = [0]
+
+    @model_validator(mode="after")
+    def _one_way_to_give_masses(self):
+        if self.masses is not None and (self.M1 is not None or self.M2 is not None):
+            raise ValueError("give either M1 and M2 or masses, not both")
+        return self
+
+    def build(self) -> Plant:
+        masses = self.masses or [50.0 if self.M1 is None else self.M1, 25.0 if self.M2 is None else self.M2]
+        n_couplings = len(masses) - 1
+        for key, value in (("k", self.k), ("coupler_damping", self.coupler_damping)):
+            if isinstance(value, list) and len(value) != n_couplings:
+                raise ProblemError(f"has {len(value)} entries, expected {n_couplings} (one per coupling)",
+                                   key=f"plant.{key}")
+        return Plant(tuple(masses), tuple(np.broadcast_to(self.k, (n_couplings,))), self.mu, self.g,
+                     tuple(np.broadcast_to(self.coupler_damping, (n_couplings,))), tuple(self.powered))
+
+
+class UncertaintySpec(_Spec):
+    """``[uncertainty]``: the box of mu and k for robust designs and sweeps."""
+
+    mu: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    k: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+
+    @field_validator("mu", "k")
+    @classmethod
+    def _ordered(cls, v):
+        if v[0] > v[1]:
+            raise ValueError(f"lower bound {v[0]} exceeds upper bound {v[1]}")
+        return v
+
+    def build(self) -> Box:
+        return Box(Interval(*self.mu), Interval(*self.k))
+
+
+class SimulationSpec(_Spec):
+    """``[simulation]``: horizon and initial state of closed-loop runs."""
+
+    t_final: Positive = 60.0
+    x0: list[float] | None = None
+    dt: Positive | None = None
+    settling_band: Annotated[float, Field(gt=0, lt=1)] = 0.02
+
+
+class AxisSpec(_Spec):
+    min: NonNegative
+    max: NonNegative
+    n: Annotated[int, Field(ge=1, le=100_000)]
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.min > self.max:
+            raise ValueError(f"min {self.min} exceeds max {self.max}")
+        return self
+
+    def values(self) -> np.ndarray:
+        return np.linspace(self.min, self.max, self.n)
+
+
+class SweepSpec(_Spec):
+    """``[sweep]``: a grid of (mu, k) and optionally a seeded random sample."""
+
+    mu: AxisSpec
+    k: AxisSpec
+    samples: Annotated[int, Field(ge=0)] = 0
+    seed: int = 0
+    responses: bool = True
+
+
+# -- designs ------------------------------------------------------------------------
+class _DesignBase(_Spec):
+    name: Annotated[str, Field(min_length=1)]
+
+
+class RegionKeys(_Spec):
+    """Pole-region keys shared by ``lmi-region``, ``robust-place`` and the LMI designs."""
+
+    alpha: NonNegative | None = None
+    min_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    max_frequency: Positive | None = None
+    disk_center: NonNegative = 0.0
+
+    @model_validator(mode="after")
+    def _disk_not_empty(self):
+        if self.max_frequency is not None and self.alpha is not None:
+            if self.alpha >= self.max_frequency + self.disk_center - 1e-12 and self.disk_center == 0:
+                raise ValueError(f"empty region: alpha = {self.alpha} leaves nothing inside the disk of radius "
+                                 f"{self.max_frequency}")
+        return self
+
+
+class OpenLoopSpec(_DesignBase):
+    method: Literal["open-loop"]
+
+
+class OutputFeedbackSpec(_DesignBase):
+    """``u = -gain * y``; ``gain = "max-damping"`` maximises the least damping."""
+
+    method: Literal["output-feedback"]
+    gain: float | Literal["max-damping"]
+    output: str = "v1"
+
+
+class PlaceSpec(_DesignBase):
+    method: Literal["place"]
+    poles: list[float | str] = Field(min_length=1)
+
+
+class RobustPlaceSpec(_DesignBase, RegionKeys):
+    method: Literal["robust-place"]
+    objective: Literal["spectral-abscissa", "damping"] = "spectral-abscissa"
+    max_gain: Positive | None = None
+    starts: Annotated[int, Field(ge=1, le=64)] = 8
+    seed: int = 0
+    robust: bool = True
+
+
+class LqrSpec(_DesignBase):
+    method: Literal["lqr"]
+    Q: Matrix | None = None
+    R: Matrix = 1.0
+    solver: Literal["riccati", "cvxpy", "casadi"] = "riccati"
+    output_weights: dict[str, NonNegative] | None = None
+
+
+class LmiRegionSpec(_DesignBase, RegionKeys):
+    method: Literal["lmi-region"]
+    robust: bool = False
+    objective: Literal["gain", "none"] = "gain"
+
+
+class _PerformanceSpec(_DesignBase, RegionKeys):
+    Q: Matrix | None = None
+    R: Matrix = 1.0
+    disturbance: Literal["track", "car", "engine"] = "track"
+    robust: bool = False
+
+
+class H2Spec(_PerformanceSpec):
+    method: Literal["h2"]
+
+
+class HinfSpec(_PerformanceSpec):
+    method: Literal["hinf"]
+
+
+class MpcSpec(_DesignBase):
+    method: Literal["mpc"]
+    backend: Literal["casadi", "cvxpy"] = "casadi"
+    dt: Positive = 0.1
+    horizon: Annotated[int, Field(ge=1, le=2000)] = 50
+    F_max: Positive
+    dF_max: Positive | None = None
+    deflection_max: Positive | None = None
+    deflection_penalty: Positive = 1e4
+    Q: Matrix | None = None
+    R: Matrix = 1.0
+    v_ref: float | None = None
+    robust: bool = False
+
+
+DesignSpec = Annotated[
+    Union[OpenLoopSpec, OutputFeedbackSpec, PlaceSpec, RobustPlaceSpec, LqrSpec, LmiRegionSpec, H2Spec, HinfSpec,
+          MpcSpec],
+    Field(discriminator="method"),
+]
+METHODS = ("open-loop", "output-feedback", "place", "robust-place", "lqr", "lmi-region", "h2", "hinf", "mpc")
+_SPEC_OF_METHOD = {
+    "open-loop": OpenLoopSpec, "output-feedback": OutputFeedbackSpec, "place": PlaceSpec,
+    "robust-place": RobustPlaceSpec, "lqr": LqrSpec, "lmi-region": LmiRegionSpec, "h2": H2Spec, "hinf": HinfSpec,
+    "mpc": MpcSpec,
+}
+
+
+class ProblemSpec(_Spec):
+    plant: PlantSpec = PlantSpec()
+    uncertainty: UncertaintySpec | None = None
+    design: list[DesignSpec] = []
+    simulation: SimulationSpec = SimulationSpec()
+    sweep: SweepSpec | None = None
+
+
+# -- the validated problem -------------------------------------------------------------
+@dataclass(frozen=True)
+class Problem:
+    """A validated problem: the plant, the box, the designs and the run settings."""
+
+    plant: Plant
+    designs: tuple[Any, ...]
+    simulation: SimulationSpec
+    box: Box | None = None
+    sweep: SweepSpec | None = None
+    path: str | None = None
+
+    def design_spec(self, name: str):
+        for spec in self.designs:
+            if spec.name == name:
+                return spec
+        raise ProblemError(f"no design named {name!r}; the problem has " +
+                           ", ".join(repr(s.name) for s in self.designs), key="--design", file=self.path)
+
+    @property
+    def x0(self) -> np.ndarray:
+        """Initial state of the regulation task (default: the paper's impulse, v1 = 1/M1)."""
+        if self.simulation.x0 is not None:
+            return np.asarray(self.simulation.x0, dtype=float)
+        return np.asarray(self.plant.B[:, 0], dtype=float)
+
+
+def load_problem(path: str | Path) -> Problem:
+    """Read and validate a problem file.
+
+    Raises
+    ------
+    ProblemError
+        With the file, the key path and what was expected.
+    """
+    path = str(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ProblemError("no such file") from None
+    except IsADirectoryError:
+        raise ProblemError("is a directory, expected a TOML problem file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ProblemError(f"not valid TOML: {e}", file=path) from None
+    except OSError as e:
+        raise ProblemError(f"cannot read: {e.strerror}", file=path) from None
+    try:
+        return problem_from_dict(data, path)
+    except ProblemError as e:
+        raise e.in_file(path) from None
+
+
+def problem_from_dict(data: dict, path: str | None = None) -> Problem:
+    """Validate an already-parsed problem (the same checks as :func:`load_problem`)."""
+    try:
+        spec = ProblemSpec.model_validate(data)
+    except ValidationError as e:
+        raise _first_error(e, data) from None
+    try:
+        plant = spec.plant.build()
+    except ProblemError as e:
+        raise ProblemError(e.message, key=e.key or "plant") from None
+    box = spec.uncertainty.build() if spec.uncertainty else None
+    _check_against_plant(spec, plant)
+    return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path)
+
+
+def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
+    n, m = plant.n_states, plant.n_inputs
+    names = [d.name for d in spec.design]
+    for i, d in enumerate(spec.design):
+        if names.index(d.name) != i:
+            raise ProblemError(f"duplicate design name {d.name!r} (also design[{names.index(d.name)}])",
+                               key=f"design[{i}].name")
+    if spec.simulation.x0 is not None and len(spec.simulation.x0) != n:
+        raise ProblemError(f"has {len(spec.simulation.x0)} entries, expected {n} (one per state "
+                           f"{', '.join(plant.state_names)})", key="simulation.x0")
+    for i, d in enumerate(spec.design):
+        where = f"design[{i}]"
+        for key in ("Q", "R"):
+            if hasattr(d, key) and getattr(d, key) is not None:
+                weight_matrix(getattr(d, key), n if key == "Q" else m, f"{where}.{key}", positive=key == "R")
+        if getattr(d, "robust", False) and spec.uncertainty is None and d.method != "robust-place":
+            raise ProblemError("robust = true needs an [uncertainty] box", key=f"{where}.robust")
+        if d.method == "robust-place" and spec.uncertainty is None:
+            raise ProblemError("robust-place needs an [uncertainty] box", key=f"{where}.method")
+        if d.method == "place":
+            parse_poles(d.poles, n, m, f"{where}.poles")
+        if d.method == "output-feedback":
+            try:
+                plant.output_matrix(d.output)
+            except ProblemError as e:
+                raise ProblemError(e.message, key=f"{where}.output") from None
+        if d.method == "lqr" and d.output_weights:
+            for out in d.output_weights:
+                try:
+                    plant.output_matrix(out)
+                except ProblemError as e:
+                    raise ProblemError(e.message, key=f"{where}.output_weights.{out}") from None
+        if d.method == "mpc" and d.v_ref is not None:
+            # Holding v_ref against friction takes mu g sum(M) v_ref newtons in steady state.
+            force = plant.mu * plant.g * sum(plant.masses) * abs(d.v_ref)
+            if force > d.F_max * plant.n_inputs:
+                raise ProblemError(f"F_max = {d.F_max} N cannot hold v_ref = {d.v_ref} m/s against friction, "
+                                   f"which needs {force:.4g} N", key=f"{where}.F_max")
+
+
+def weight_matrix(value, size: int, key: str, positive: bool) -> np.ndarray:
+    """A weight given as a scalar, a diagonal list or a full matrix -> ``(size, size)``.
+
+    ``positive`` asks for positive definite (R); otherwise positive semidefinite (Q).
+    """
+    W = np.asarray(value, dtype=float)
+    if W.ndim == 0:
+        W = W * np.eye(size)
+    elif W.ndim == 1:
+        if len(W) != size:
+            raise ProblemError(f"diagonal has {len(W)} entries, expected {size}", key=key)
+        W = np.diag(W)
+    elif W.shape != (size, size):
+        raise ProblemError(f"is {W.shape[0]}x{W.shape[1]}, expected {size}x{size}", key=key)
+    if not np.allclose(W, W.T, rtol=0, atol=1e-12 * max(1.0, np.abs(W).max())):
+        raise ProblemError("must be symmetric", key=key)
+    eig_min = np.linalg.eigvalsh(W).min()
+    if positive and not eig_min > 0:
+        raise ProblemError(f"must be positive definite (smallest eigenvalue {eig_min:.3g})", key=key)
+    if not positive and eig_min < -1e-12 * max(1.0, np.abs(W).max()):
+        raise ProblemError(f"must be positive semidefinite (smallest eigenvalue {eig_min:.3g})", key=key)
+    return W
+
+
+def parse_poles(values, n_states: int, n_inputs: int, key: str = "poles") -> np.ndarray:
+    """Poles from numbers and strings like ``"-0.3+0.4j"``, checked for ``place``.
+
+    Raises
+    ------
+    ProblemError
+        Wrong count, a complex pole without its conjugate, or a pole repeated
+        more than ``n_inputs`` (rank B) times.
+    """
+    poles = []
+    for i, v in enumerate(values):
+        try:
+            poles.append(complex(v.replace(" ", "").replace("i", "j")) if isinstance(v, str) else complex(v))
+        except ValueError:
+            raise ProblemError(f"entry {i} ({v!r}) is not a number or a complex like '-0.3+0.4j'", key=key) from None
+    poles = np.array(poles)
+    if len(poles) != n_states:
+        raise ProblemError(f"has {len(poles)} poles, expected {n_states} (one per state)", key=key)
+    scale = max(1.0, np.abs(poles).max())
+    for p in poles[np.abs(poles.imag) > 0]:
+        if not np.any(np.abs(poles - np.conj(p)) <= 1e-12 * scale):
+            raise ProblemError(f"complex pole {p} has no conjugate {np.conj(p)}", key=key)
+    for p in poles:
+        count = int(np.sum(np.abs(poles - p) <= 1e-12 * scale))
+        if count > n_inputs:
+            raise ProblemError(f"pole {p} repeated {count} times; at most rank(B) = {n_inputs} allowed", key=key)
+    return poles
+
+
+# -- error messages ------------------------------------------------------------------
+_SECTION_SPECS = {"plant": PlantSpec, "uncertainty": UncertaintySpec, "simulation": SimulationSpec,
+                  "sweep": SweepSpec}
+
+
+def _first_error(error: ValidationError, data: dict) -> ProblemError:
+    """The first pydantic error as one ``key: what is wrong`` line."""
+    err = error.errors()[0]
+    loc = list(err["loc"])
+    # A discriminated union puts the method tag into the path: drop it.
+    if len(loc) >= 3 and loc[0] == "design" and isinstance(loc[1], int) and loc[2] in _SPEC_OF_METHOD:
+        del loc[2]
+    key = _key_path(loc)
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(loc[:-1], data)
+        msg = "unknown key" + (f"; expected one of: {', '.join(allowed)}" if allowed else "")
+    elif kind in ("union_tag_invalid", "union_tag_not_found"):
+        key = _key_path(loc + ["method"]) if kind == "union_tag_invalid" else key + ".method"
+        got = err.get("input", {}).get("method") if isinstance(err.get("input"), dict) else None
+        msg = (f"unknown method {got!r}; " if got is not None else "missing; ") + "expected one of: " + ", ".join(METHODS)
+    elif kind == "missing":
+        msg = "missing (required)"
+    else:
+        text = err["msg"].removeprefix("Value error, ")
+        msg = f"{text[0].lower()}{text[1:]}, got {err['input']!r}" if "input" in err and not isinstance(
+            err["input"], dict) else text
+    return ProblemError(msg, key=key)
+
+
+def _key_path(loc) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        elif part in ("float", "int", "str", "list[float]", "list[list[float]]", "literal['max-damping']",
+                      "bool", "dict[str,annotated]"):
+            continue
+        else:
+            out += ("." if out else "") + str(part)
+    return out
+
+
+def _allowed_keys(loc, data) -> list[str]:
+    if not loc:
+        return list(ProblemSpec.model_fields)
+    if loc[0] in _SECTION_SPECS and len(loc) == 1:
+        return list(_SECTION_SPECS[loc[0]].model_fields)
+    if loc[0] == "design" and len(loc) == 2:
+        try:
+            method = data["design"][loc[1]]["method"]
+            return list(_SPEC_OF_METHOD[method].model_fields)
+        except (KeyError, IndexError, TypeError):
+            return []
+    return []

@@ -1,0 +1,84 @@
+"""Run every design of a problem and evaluate it: the path problem -> Design -> Evaluation.
+
+A design that raises (a solver crash, a NaN) does not stop the run: it comes
+back as status ``"failed"`` with the error's words, and the others complete.
+Bad input (:class:`~locodesign.errors.ProblemError`) does propagate: it is
+the user's to fix, with exit status 2.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+from .design import Design
+from .designs import run_design
+from .designs.pole import open_loop
+from .errors import ProblemError
+from .evaluate import Evaluation
+from .problem import Problem
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """The open loop and every design of one problem, evaluated."""
+
+    problem: Problem
+    open_loop: Evaluation
+    evaluations: tuple[Evaluation, ...]
+
+    @property
+    def all_ok(self) -> bool:
+        return all(ev.status == "ok" for ev in self.evaluations)
+
+
+def design_all(problem: Problem, names: list[str] | None = None,
+               on_design: Callable[[str], None] | None = None) -> list[Design]:
+    """Run the named designs (default all), failures captured as status."""
+    specs = [problem.design_spec(n) for n in names] if names else list(problem.designs)
+    designs = []
+    for spec in specs:
+        if on_design:
+            on_design(spec.name)
+        designs.append(safe_design(spec, problem))
+    return designs
+
+
+def safe_design(spec, problem: Problem) -> Design:
+    """One design; any crash other than bad input becomes status ``"failed"``."""
+    index = problem.designs.index(spec)
+    try:
+        return run_design(spec, problem.plant, problem.box)
+    except ProblemError as e:
+        raise ProblemError(e.message, key=f"design[{index}]" + (f".{e.key}" if e.key else ""),
+                           file=problem.path) from None
+    except Exception as e:  # noqa: BLE001 - a crash of one design is that design's status
+        return Design(spec.name, spec.method, problem.plant, "failed", None,
+                      message=f"{type(e).__name__}: {e}")
+
+
+def run_problem(problem: Problem, names: list[str] | None = None, detail: bool = True,
+                on_design: Callable[[str], None] | None = None) -> RunResult:
+    """Design and evaluate; ``detail=False`` skips responses (for ``eig``)."""
+    designs = design_all(problem, names, on_design)
+    sim = problem.simulation
+    kwargs = dict(x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, dt=sim.dt)
+    ol = open_loop(problem.plant)
+    if detail:
+        from .evaluate import evaluate
+
+        evaluations = tuple(_safe_evaluate(d, kwargs) for d in designs)
+        return RunResult(problem, evaluate(ol, **kwargs), evaluations)
+    light = lambda d: Evaluation(d.name, d.method, d.status, d.K, d.modal_table(), design=d)
+    return RunResult(problem, light(ol), tuple(light(d) for d in designs))
+
+
+def _safe_evaluate(design: Design, kwargs) -> Evaluation:
+    from .evaluate import evaluate
+
+    try:
+        return evaluate(design, **kwargs)
+    except Exception as e:  # noqa: BLE001
+        failed = Design(design.name, design.method, design.plant, "failed", design.K, design.solver,
+                        design.certificate, f"evaluation failed: {type(e).__name__}: {e}", design.details)
+        return Evaluation(design.name, design.method, "failed", design.K, None, design=failed)

@@ -1,0 +1,109 @@
+"""Exact sampled simulation of linear systems ``x' = A x``.
+
+Sampling ``x(t)`` on a uniform grid is exact with ``Phi = expm(A h)``; the
+powers ``Phi^k x0`` are built by doubling (``[X, Phi^m X]``), which takes
+``log2(n)`` matrix products instead of ``n`` Python steps.  Integrals of
+quadratic forms over each sample interval are exact through Van Loan's
+block exponential, so the control energy needs no quadrature rule.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.linalg import expm, null_space
+
+
+def propagate(Phi: np.ndarray, x0: np.ndarray, n_samples: int) -> np.ndarray:
+    """``[x0, Phi x0, ..., Phi^(n-1) x0]`` as an ``(n_samples, n)`` array.
+
+    ``x0`` may also be ``(n, m)`` (m initial states at once); the result is then
+    ``(n_samples, n, m)``.
+    """
+    X = np.asarray(x0, dtype=float)
+    single = X.ndim == 1
+    X = X[None, ...] if single else X[None, ...]
+    P = Phi
+    while X.shape[0] < n_samples:
+        X = np.concatenate([X, np.einsum("ij,tj...->ti...", P, X)], axis=0)
+        P = P @ P
+    return X[:n_samples]
+
+
+def quadratic_integrals(A: np.ndarray, M: np.ndarray, h: float) -> np.ndarray:
+    """``Md = int_0^h expm(A' s) M expm(A s) ds`` (Van Loan 1978), so that
+    ``int_0^h x(t)' M x(t) dt = x(0)' Md x(0)`` exactly."""
+    n = A.shape[0]
+    big = np.zeros((2 * n, 2 * n))
+    big[:n, :n] = -A.T
+    big[:n, n:] = M
+    big[n:, n:] = A
+    E = expm(big * h)
+    Md = E[n:, n:].T @ E[:n, n:]
+    return 0.5 * (Md + Md.T)
+
+
+def final_value(A: np.ndarray, x0: np.ndarray, C: np.ndarray, tol: float) -> np.ndarray | None:
+    """``lim y(t)`` of ``y = C expm(A t) x0`` when every other mode decays.
+
+    The limit is ``C P0 x0`` with ``P0`` the spectral projector on the
+    generalised null space of ``A`` (the rigid-body modes).  Returns ``None``
+    when the output grows without bound there (``C A P0 x0 != 0``); the
+    caller decides what an unstable non-rigid mode means.
+    """
+    eig = np.linalg.eigvals(A)
+    m = int(np.sum(np.abs(eig) < tol))
+    if m == 0:
+        return np.zeros(C.shape[0])
+    N = np.linalg.matrix_power(A, m)
+    # The rigid block is tiny (m <= 2 here), so a generous rank threshold is safe.
+    rcond = 1e-8
+    V = null_space(N, rcond=rcond)
+    W = null_space(N.T, rcond=rcond)
+    if V.shape[1] != m or W.shape[1] != m:
+        return None
+    P0 = V @ np.linalg.solve(W.T @ V, W.T)
+    drift = C @ A @ P0 @ x0
+    scale = max(1.0, float(np.abs(C @ x0).max()), float(np.abs(x0).max()))
+    if np.abs(drift).max() > 1e-9 * scale:
+        return None
+    return C @ P0 @ x0
+
+
+def settling_time(t: np.ndarray, y: np.ndarray, y_final: float, band: float = 0.02) -> float:
+    """Last time ``|y - y_final|`` leaves ``band`` times its peak (linear interpolation).
+
+    Returns 0 for a response that never leaves the band and ``inf`` for one
+    still outside it at the end of ``t``.
+    """
+    err = np.abs(np.asarray(y) - y_final)
+    peak = err.max()
+    if not peak > 0:
+        return 0.0
+    limit = band * peak
+    outside = np.nonzero(err > limit)[0]
+    last = outside[-1]
+    if last == len(t) - 1:
+        return float("inf")
+    e0, e1 = err[last], err[last + 1]
+    frac = (e0 - limit) / (e0 - e1) if e0 != e1 else 0.0
+    return float(t[last] + frac * (t[last + 1] - t[last]))
+
+
+def peak_abs(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray) -> float:
+    """``max_t |c' x(t)|`` for ``x' = A x`` sampled as ``X`` on ``t``, refined between samples.
+
+    The sampled maximum is off by O((h w)^2); the exact response between
+    samples is ``expm(A s) x_k``, so a bounded scalar search around the best
+    sample gives the true continuous peak.
+    """
+    from scipy.optimize import minimize_scalar
+
+    y = np.abs(X @ c)
+    i = int(np.argmax(y))
+    lo, hi = max(i - 1, 0), min(i + 1, len(t) - 1)
+    if hi == lo:
+        return float(y[i])
+    x_lo = X[lo]
+    res = minimize_scalar(lambda s: -abs(c @ expm(A * s) @ x_lo), bounds=(0.0, t[hi] - t[lo]), method="bounded",
+                          options={"xatol": 1e-12 * max(1.0, t[hi] - t[lo])})
+    return float(max(y[i], -res.fun))
