@@ -103,3 +103,12 @@ def test_compare_is_deterministic(tmp_path):
 def test_unknown_design_name_is_bad_input(capsys):
     assert main(["eig", str(PROBLEMS / "paper.toml"), "--design", "nope"]) == 2
     assert "--design" in capsys.readouterr().err
+
+
+def test_eig_does_not_import_the_heavy_stacks():
+    # `locodesign eig` must start fast: no cvxpy, casadi, python-control or matplotlib at start.
+    code = ("import sys; from locodesign.cli import main; main(['eig', sys.argv[1]]); "
+            "print(sorted(m for m in ('cvxpy', 'casadi', 'control', 'matplotlib') if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code, str(PROBLEMS / "paper.toml")], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "[]"
