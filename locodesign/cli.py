@@ -81,7 +81,10 @@ def _load(path: str):
 def _console():
     from rich.console import Console
 
-    return Console(highlight=False, soft_wrap=True)
+    console = Console(highlight=False)
+    if not console.is_terminal:   # piped or captured: do not squeeze tables into 80 columns
+        console = Console(highlight=False, width=160)
+    return console
 
 
 def cmd_eig(args) -> int:

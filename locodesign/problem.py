@@ -126,11 +126,10 @@ class RegionKeys(_Spec):
     disk_center: NonNegative = 0.0
 
     @model_validator(mode="after")
-    def _disk_not_empty(self):
-        if self.max_frequency is not None and self.alpha is not None:
-            if self.alpha >= self.max_frequency + self.disk_center - 1e-12 and self.disk_center == 0:
-                raise ValueError(f"empty region: alpha = {self.alpha} leaves nothing inside the disk of radius "
-                                 f"{self.max_frequency}")
+    def _not_empty(self):
+        from .region import Region
+
+        Region(self.alpha, self.min_damping, self.max_frequency, self.disk_center).check_not_empty()
         return self
 
 

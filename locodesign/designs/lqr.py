@@ -4,12 +4,15 @@ Minimise ``int x'Qx + u'Ru dt`` with ``u = -K x``:
 
 - ``solver = "riccati"``: the stabilising solution P of
   ``A'P + PA - P B R^-1 B'P + Q = 0`` (scipy), ``K = R^-1 B'P``;
-- ``solver = "cvxpy"``: the H2 / LMI form of DESIGN.md (Boyd et al. 1994),
-  solved by Clarabel, ``K = W Q^-1``;
-- ``solver = "casadi"``: ``min_K trace(P(K) X0)`` where ``P(K)`` solves the
-  closed-loop Lyapunov equation ``(A-BK)'P + P(A-BK) + Q + K'RK = 0``,
-  differentiated by CasADi and solved by IPOPT from the place-free start
-  ``K = 0`` shifted to stability.
+- ``solver = "cvxpy"``: the H2 / LMI form of DESIGN.md (Boyd et al. 1994) with
+  ``B1 = I``, solved by Clarabel.  Its primal gives ``K = W Q^-1``; the
+  multiplier of the Lyapunov inequality is the Riccati ``P`` itself (the dual
+  of the H2 SDP is the Riccati inequality), and ``K = R^-1 B'P`` read from it
+  is about 10^4 times more accurate at the same solver tolerance, so that is
+  the K returned; the primal-dual difference is reported;
+- ``solver = "casadi"``: Newton's method on the Riccati equation with CasADi's
+  exact Jacobians (Kleinman's iteration), from a stabilising start that uses
+  no Riccati solver (Bass's method, see :mod:`.lqr_casadi`).
 
 Weights come from the problem file: ``Q`` (diagonal list or full matrix),
 ``R``, and ``output_weights = {v1 = w, coupler_deflection = w}`` which adds
@@ -107,14 +110,12 @@ def _by_riccati(A, B, Q, R):
 
 
 def _by_cvxpy(A, B, Q, R):
-    from .lmi import h2_state_feedback
+    from .lmi import lqr_by_h2_lmi
 
-    result = h2_state_feedback(A[None], B, Q, R, B1=np.eye(A.shape[0]))
-    return result.K, result.solver, {"h2_cost": result.cost, "message": result.message,
-                                     "lmi_certificate": result.certificate}
+    return lqr_by_h2_lmi(A, B, Q, R)
 
 
 def _by_casadi(A, B, Q, R):
-    from .lqr_casadi import lqr_by_lyapunov
+    from .lqr_casadi import lqr_by_newton
 
-    return lqr_by_lyapunov(A, B, Q, R)
+    return lqr_by_newton(A, B, Q, R)
