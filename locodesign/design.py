@@ -104,6 +104,9 @@ class Design:
         the worst case over the box, ...
     controller : object or None
         For MPC, the compiled controller (a policy ``x -> F``) used in closed loop.
+    dt : float or None
+        Sample time of a sampled-data design (MPC): K then acts on the ZOH model and
+        the modal table maps the discrete poles through ``s = log(z)/dt``.
     """
 
     name: str
@@ -116,6 +119,7 @@ class Design:
     message: str = ""
     details: Mapping[str, Any] = field(default_factory=dict)
     controller: Any = None
+    dt: float | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "K", readonly(None if self.K is None else np.atleast_2d(self.K)))
@@ -136,6 +140,10 @@ class Design:
 
         if self.status != "ok" or (self.K is None and self.method != "open-loop"):
             return None
+        if self.dt is not None:
+            Ad, Bd = (plant or self.plant).discretize(self.dt)
+            z = np.linalg.eigvals(Ad - Bd @ self.K)
+            return modal_table(z, dt=self.dt, tol=rigid_tolerance((plant or self.plant).A))
         A = self.closed_loop_A(plant)
         return modal_table(np.linalg.eigvals(A), tol=rigid_tolerance(A))
 

@@ -111,12 +111,13 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         responses, metrics = _linear_responses(design, plant, x0, t_final, band, dt, modal)
     metrics.update(spectral_abscissa=modal.spectral_abscissa, min_damping=modal.min_damping,
                    rigid_body_modes=float(modal.rigid_body_modes))
-    margins = loop_margins(plant.A, plant.B, design.K) if design.K is not None else None
+    # A sampled-data design's gain acts on the ZOH model: no continuous loop to break.
+    margins = loop_margins(plant.A, plant.B, design.K) if design.K is not None and design.dt is None else None
     if margins is not None:
         metrics.update(gain_margin_db=margins.gain_margin_db, phase_margin_deg=margins.phase_margin_deg)
     freq = locus = None
     if detail:
-        freq = _frequency_data(design, plant)
+        freq = _frequency_data(design, plant) if design.dt is None else None
         locus = root_locus(plant.A, plant.B[:, :1], plant.C)
     return Evaluation(design.name, design.method, design.status, design.K, modal, responses, freq, locus, margins,
                       metrics, design)
@@ -192,23 +193,40 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
 
 
 def _simulated_responses(design, plant, x0, t_final, band):
-    """Responses of a controller that is not a fixed gain (MPC), by closed-loop simulation."""
-    controller = design.controller
+    """Responses of a controller that is not a fixed gain (MPC), by closed-loop simulation.
+
+    Regulation: the impulse starts at ``B`` (v1 = 1/M1), the step from rest with a
+    unit force on the engine, "initial" at ``x0``.  Speed task: the impulse and the
+    step start at the cruise, "initial" is the task itself (from rest to v_ref).
+    Metrics come from the impulse (regulation) or from the task run (speed).
+    """
+    policy = design.controller
     B0 = plant.B[:, 0]
-    responses = {}
-    for name, start, disturbance in (("impulse", B0, 0.0), ("step", np.zeros(plant.n_states), 1.0),
-                                     ("initial", x0, 0.0)):
-        run = controller.simulate(plant, start, t_final, disturbance=disturbance)
-        responses[name] = _response(plant, None, run.t, run.x, run.F[:, None] if run.F.ndim == 1 else run.F)
-    imp = responses["impulse"]
+    rest = np.zeros(plant.n_states)
+    base = rest if policy.v_ref is None else policy.cruise_state
+    responses, runs = {}, {}
+    for name, start, disturbance in (("impulse", base + B0, 0.0), ("step", base, 1.0),
+                                     ("initial", policy.task_start(x0), 0.0)):
+        run = policy.simulate(plant, start, t_final, disturbance=disturbance)
+        if not run.ok:
+            raise RuntimeError(f"{name} run: {run.message}")
+        runs[name] = run
+        responses[name] = _response(plant, None, run.t, run.x, run.F)
+    if policy.v_ref is None:
+        r, v_final, d_final = responses["impulse"], 0.0, 0.0
+    else:
+        r, v_final, d_final = responses["initial"], policy.v_ref, float(policy.cruise_state[0] - policy.cruise_state[2])
     metrics = {
-        "settling_time_v1": settling_time(imp.t, imp.v1, 0.0, band),
-        "settling_time_deflection": settling_time(imp.t, imp.deflection, 0.0, band),
-        "peak_deflection": float(np.abs(imp.deflection).max()),
-        "peak_force": float(np.abs(imp.F).max()),
+        "settling_time_v1": settling_time(r.t, r.v1, v_final, band),
+        "settling_time_deflection": settling_time(r.t, r.deflection, d_final, band),
+        "peak_deflection": float(np.abs(r.deflection).max()),
+        "peak_force": float(np.abs(r.F).max()),
         # F is held between samples, so the integral of F^2 is a plain sum.
-        "control_energy": float(np.sum(imp.F[:-1] ** 2) * (imp.t[1] - imp.t[0])),
-        "metric_horizon_s": float(imp.t[-1]),
+        "control_energy": float(np.sum(r.F[:-1] ** 2) * (r.t[1] - r.t[0])),
+        "metric_horizon_s": float(r.t[-1]),
+        "max_force_violation": max(run.force_violation for run in runs.values()),
+        "max_constraint_violation": max(run.max_violation for run in runs.values()),
+        "median_solve_time_s": float(np.median(np.concatenate([run.solve_time for run in runs.values()]))),
     }
     return responses, metrics
 

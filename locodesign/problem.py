@@ -190,17 +190,22 @@ class HinfSpec(_PerformanceSpec):
 
 class MpcSpec(_DesignBase):
     method: Literal["mpc"]
-    backend: Literal["casadi", "cvxpy"] = "casadi"
+    backend: Literal["casadi", "cvxpy", "clipped-lqr"] = "casadi"
     dt: Positive = 0.1
     horizon: Annotated[int, Field(ge=1, le=2000)] = 50
     F_max: Positive
     dF_max: Positive | None = None
     deflection_max: Positive | None = None
     deflection_penalty: Positive = 1e4
+    deflection_soft: bool = True
     Q: Matrix | None = None
     R: Matrix = 1.0
     v_ref: float | None = None
+    velocity_weight: NonNegative = 10.0
+    deflection_weight: NonNegative = 100.0
     robust: bool = False
+    scenarios: Literal["grid", "vertices"] = "grid"
+    branch_block: Annotated[int, Field(ge=1, le=100)] = 5
 
 
 DesignSpec = Annotated[
@@ -305,8 +310,16 @@ def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
     for i, d in enumerate(spec.design):
         where = f"design[{i}]"
         for key in ("Q", "R"):
+            if d.method == "mpc" and d.v_ref is not None and key == "Q":
+                continue
             if hasattr(d, key) and getattr(d, key) is not None:
                 weight_matrix(getattr(d, key), n if key == "Q" else m, f"{where}.{key}", positive=key == "R")
+        if d.method == "mpc" and d.robust and d.backend != "casadi":
+            raise ProblemError('robust (multi-stage) MPC is built in CasADi: use backend = "casadi"',
+                               key=f"{where}.backend")
+        if d.method == "mpc" and d.v_ref is not None and d.Q is not None:
+            raise ProblemError("with v_ref the cost is set by velocity_weight and deflection_weight, not Q",
+                               key=f"{where}.Q")
         if getattr(d, "robust", False) and spec.uncertainty is None and d.method != "robust-place":
             raise ProblemError("robust = true needs an [uncertainty] box", key=f"{where}.robust")
         if d.method == "robust-place" and spec.uncertainty is None:
