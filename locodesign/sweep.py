@@ -1,0 +1,426 @@
+"""Robustness sweeps: every design's closed loop over a grid (and a sample) of (mu, k).
+
+Linear designs are vectorised: the modal metrics come from
+:class:`~locodesign.spectrum.CharPolyGrid` (exact characteristic polynomials
+over the grid) and closed-form quartic roots, in chunks that bound memory;
+the response metrics from a batched exact simulation (``expm`` of every
+closed loop, powers by doubling).  MPC designs run closed-loop simulations,
+one per point, in worker processes.
+
+Work is split into chunks of points; a chunk is computed by
+:func:`evaluate_chunk`, a plain function of picklable arguments, so the same
+chunks can run in this process, in local processes (``workers``) or on a
+Dask cluster (``scheduler``), and give the same numbers.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import ProblemError
+from .modal import rigid_tolerance
+from .region import Region
+
+MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
+RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
+MEMORY_LIMIT_BYTES = 1 << 30            # refuse sweeps whose results alone would pass 1 GiB
+MODAL_CHUNK = 125_000                   # points per chunk of the vectorised modal sweep (~60 MB of work arrays)
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    """Metric arrays per design, indexed ``[i_mu][i_k]`` on the grid and ``[i]`` on the sample."""
+
+    mu: np.ndarray
+    k: np.ndarray
+    designs: dict
+    samples: np.ndarray | None = None
+    sample_metrics: dict = field(default_factory=dict)
+    status: dict = field(default_factory=dict)
+
+    def worst(self, name: str) -> dict:
+        """Per metric, the worst value on the grid and where: largest spectral abscissa,
+        settling time and peaks; smallest damping; any point outside the region."""
+        out = {}
+        for metric, values in self.designs[name].items():
+            v = np.asarray(values, dtype=float)
+            if not np.isfinite(v).any() and not np.isinf(v).any():
+                continue
+            worse_high = metric not in ("min_damping", "in_region")
+            flat = np.where(np.isnan(v), -np.inf if worse_high else np.inf, v)
+            i = int(np.argmax(flat) if worse_high else np.argmin(flat))
+            im, ik = np.unravel_index(i, v.shape)
+            out[metric] = {"value": float(v[im, ik]), "mu": float(self.mu[im]), "k": float(self.k[ik])}
+        return out
+
+
+# -- modal metrics, vectorised ----------------------------------------------------------------
+def _modal_from_roots(roots, tol, region: Region | None):
+    moving = np.abs(roots) >= tol
+    real = np.where(moving, roots.real, -np.inf)
+    sa = real.max(axis=-1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        zeta = np.where(moving, -roots.real / np.abs(roots), np.inf).min(axis=-1)
+    margin = (region or Region(alpha=0.0)).margin(roots)
+    inside = np.where(moving, margin, -np.inf).max(axis=-1) <= 1e-9
+    none = ~moving.any(axis=-1)
+    return (np.where(none, np.nan, sa), np.where(none, np.nan, zeta), inside.astype(float))
+
+
+def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
+    """Spectral abscissa, minimum damping and in-region flag on the tensor grid (n_mu, n_k)."""
+    from .spectrum import CharPolyGrid, quartic_roots
+
+    mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
+    tol = rigid_tolerance(plant.A)
+    out = [np.empty((len(mus), len(ks))) for _ in MODAL_METRICS]
+    if plant.n_states != 4:
+        M, Kk = np.meshgrid(mus, ks, indexing="ij")
+        return modal_metrics_points(plant, K, M.ravel(), Kk.ravel(), region, grid_shape=(len(mus), len(ks)))
+    poly = CharPolyGrid(plant, K, (mus.min(), mus.max()), (ks.min(), ks.max()))
+    rows = max(1, MODAL_CHUNK // max(1, len(ks)))
+
+    def work(start):
+        stop = min(start + rows, len(mus))
+        roots = quartic_roots(poly.on_grid(mus[start:stop], ks))
+        for arr, values in zip(out, _modal_from_roots(roots, tol, region)):
+            arr[start:stop] = values
+
+    with ThreadPoolExecutor(max(1, threads)) as pool:   # numpy's ufuncs release the GIL
+        list(pool.map(work, range(0, len(mus), rows)))
+    return dict(zip(MODAL_METRICS, out))
+
+
+def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=None):
+    """The same metrics at scattered points (numpy eigvals; ZOH poles through log(z)/dt when dt is set)."""
+    mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
+    tol = rigid_tolerance(plant.A)
+    if dt is None:
+        A = plant.A_at(mus, ks) - (plant.B @ K)[None]
+        roots = np.linalg.eigvals(A)
+    else:
+        from .plant import zoh
+
+        roots = np.empty((len(mus), plant.n_states), dtype=complex)
+        for i, (m, k) in enumerate(zip(mus, ks)):
+            Ad, Bd = zoh(np.asarray(plant.A_at(m, k)), np.asarray(plant.B), dt)
+            roots[i] = np.log(np.linalg.eigvals(Ad - Bd @ K).astype(complex)) / dt
+    values = _modal_from_roots(roots, tol, region)
+    if grid_shape is not None:
+        values = tuple(v.reshape(grid_shape) for v in values)
+    return dict(zip(MODAL_METRICS, values))
+
+
+# -- response metrics, batched ------------------------------------------------------------------
+def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
+    """Settling times, peak deflection and peak force of the impulse response at each point."""
+    from scipy.linalg import expm
+
+    from .simulate import final_value
+
+    mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
+    A = plant.A_at(mus, ks) - (plant.B @ K)[None]
+    roots = np.linalg.eigvals(A)
+    tol = rigid_tolerance(plant.A)
+    moving = np.abs(roots) >= tol
+    sa = np.where(moving, roots.real, -np.inf).max(axis=1)
+    w = np.where(moving, np.abs(roots), 0.0).max(axis=1)
+    out = {m: np.full(len(mus), np.nan) for m in RESPONSE_METRICS}
+    b0 = np.asarray(plant.B[:, 0])
+    C_v, C_d = plant.C[0], plant.deflection_matrix[0]
+    stable = sa < 0
+    # Group points of similar time scales so one sample grid serves the whole chunk.
+    order = np.argsort(np.where(stable, sa, 0.0))
+    for group in np.array_split(order, max(1, math.ceil(len(order) / 256))):
+        g = group[stable[group]]
+        for i in group[~stable[group]]:
+            out["settling_time_v1"][i] = out["settling_time_deflection"][i] = np.inf
+            out["peak_deflection"][i] = out["peak_force"][i] = np.inf
+        if not len(g):
+            continue
+        T = min(max(t_final, 12.0 / -sa[g].max()), 200.0 * t_final)
+        h = max(min(T / 4000, 0.05 / max(w[g].max(), 1e-12)), T / 40_000)
+        n = int(math.ceil(T / h)) + 1
+        Phi = expm(A[g] * h)
+        X = np.empty((n, len(g), plant.n_states))
+        X[0] = b0
+        P = Phi
+        filled = 1
+        while filled < n:                      # doubling: X[filled:2 filled] = Phi^filled X[:filled]
+            take = min(filled, n - filled)
+            X[filled:filled + take] = np.einsum("gij,tgj->tgi", P, X[:take])
+            filled += take
+            P = P @ P
+        t = np.arange(n) * h
+        for label, c in (("v1", C_v), ("deflection", C_d)):
+            y = X @ c
+            finals = np.array([_final(final_value, A[j], b0, c, tol) for j in g])
+            out[f"settling_time_{label}"][g] = _settling_batch(t, y, finals, band)
+        out["peak_deflection"][g] = _peak_batch(np.abs(X @ C_d))
+        out["peak_force"][g] = _peak_batch(np.abs(X @ K[0]))
+    return out
+
+
+def _final(final_value, A, b0, c, tol):
+    v = final_value(A, b0, c[None, :], tol)
+    return np.nan if v is None else float(v[0])
+
+
+def _settling_batch(t, y, finals, band):
+    err = np.abs(y - finals[None, :])
+    peak = err.max(axis=0)
+    limit = band * peak
+    outside = err > limit[None, :]
+    last = len(t) - 1 - np.argmax(outside[::-1], axis=0)
+    result = np.empty(y.shape[1])
+    for j in range(y.shape[1]):
+        if not np.isfinite(finals[j]):
+            result[j] = np.inf
+        elif not peak[j] > 0:
+            result[j] = 0.0
+        elif last[j] >= len(t) - 1:
+            result[j] = np.inf
+        else:
+            i = last[j]
+            e0, e1 = err[i, j], err[i + 1, j]
+            frac = (e0 - limit[j]) / (e0 - e1) if e0 != e1 else 0.0
+            result[j] = t[i] + frac * (t[i + 1] - t[i])
+    return result
+
+
+def _peak_batch(y):
+    """Column maxima refined by a parabola through the best sample and its neighbours."""
+    i = np.argmax(y, axis=0)
+    cols = np.arange(y.shape[1])
+    peak = y[i, cols]
+    inner = (i > 0) & (i < len(y) - 1)
+    a, b, c = y[np.maximum(i - 1, 0), cols], peak, y[np.minimum(i + 1, len(y) - 1), cols]
+    denom = a - 2 * b + c
+    with np.errstate(invalid="ignore", divide="ignore"):
+        refined = b - (a - c) ** 2 / (8 * denom)
+    return np.where(inner & (denom < 0), np.maximum(refined, peak), peak)
+
+
+# -- chunks: the unit of work that runs anywhere -------------------------------------------------
+@lru_cache(maxsize=8)
+def _design_in_process(path: str, name: str):
+    from .problem import load_problem
+    from .runner import safe_design
+
+    problem = load_problem(path)
+    spec = problem.design_spec(name)
+    return problem, spec, safe_design(spec, problem)
+
+
+def evaluate_chunk(path: str, name: str, mus, ks, responses: bool = True) -> dict:
+    """Metrics of design ``name`` of the problem at ``path`` at the points (mus[i], ks[i])."""
+    problem, spec, design = _design_in_process(path, name)
+    mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
+    region = _region_of(spec)
+    if design.status != "ok":
+        return {m: np.full(len(mus), np.nan) for m in MODAL_METRICS + RESPONSE_METRICS}
+    if design.controller is not None:
+        return _mpc_chunk(problem, design, mus, ks, region)
+    K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
+    out = modal_metrics_points(problem.plant, K, mus, ks, region)
+    if responses:
+        out.update(response_metrics_points(problem.plant, K, mus, ks, problem.simulation.settling_band,
+                                           problem.simulation.t_final))
+    return out
+
+
+def _mpc_chunk(problem, design, mus, ks, region):
+    from .evaluate import evaluate
+
+    out = modal_metrics_points(problem.plant, design.K, mus, ks, region, dt=design.dt)
+    extra = {m: np.full(len(mus), np.nan) for m in RESPONSE_METRICS + ("max_force_violation",)}
+    sim = problem.simulation
+    for i, (m, k) in enumerate(zip(mus, ks)):
+        plant = problem.plant.with_parameters(mu=m, k=k)
+        try:
+            ev = evaluate(design, plant, x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, detail=False)
+        except Exception:   # noqa: BLE001 - a failed run is that point's result, not the sweep's end
+            continue
+        for metric in extra:
+            extra[metric][i] = ev.metrics.get(metric, np.nan)
+    out.update(extra)
+    return out
+
+
+def _region_of(spec) -> Region | None:
+    keys = ("alpha", "min_damping", "max_frequency")
+    if any(getattr(spec, k, None) is not None for k in keys):
+        return Region.from_spec(spec)
+    return None
+
+
+# -- the sweep ---------------------------------------------------------------------------------------
+def check_size(problem, n_designs: int) -> int:
+    """Refuse, before any work, a sweep whose results would not fit in memory."""
+    sw = problem.sweep
+    points = sw.mu.n * sw.k.n + sw.samples
+    metrics = len(MODAL_METRICS) + (len(RESPONSE_METRICS) + 1 if sw.responses else 0)
+    need = points * n_designs * metrics * 8 * 3            # arrays, their JSON lists, figures
+    available = _available_memory()
+    limit = min(MEMORY_LIMIT_BYTES * 8, available // 2) if available else MEMORY_LIMIT_BYTES * 8
+    if need > limit:
+        raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid (+{sw.samples} samples) for {n_designs} designs needs about "
+                           f"{need / 2**30:.1f} GiB for its results, more than the {limit / 2**30:.1f} GiB allowed; "
+                           "use a coarser grid or fewer designs", key="sweep", file=problem.path)
+    return points
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        return None
+    return None
+
+
+def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | None = None,
+              progress=None, chunk_points: int = 32) -> SweepResult:
+    """Sweep every design (or ``names``) over ``problem.sweep``; see the module doc."""
+    if problem.sweep is None:
+        raise ProblemError("the problem has no [sweep] section", key="sweep", file=problem.path)
+    if problem.path is None:
+        raise ProblemError("a sweep needs the problem file's path (workers load it)", key="sweep")
+    specs = [problem.design_spec(n) for n in names] if names else list(problem.designs)
+    check_size(problem, len(specs))
+    sw = problem.sweep
+    mus, ks = sw.mu.values(), sw.k.values()
+    samples = None
+    if sw.samples:
+        from .uncertainty import Box, Interval
+
+        samples = Box(Interval(sw.mu.min, sw.mu.max), Interval(sw.k.min, sw.k.max)).sample(sw.samples, sw.seed)
+    path = str(os.path.abspath(problem.path))
+    M, Kk = np.meshgrid(mus, ks, indexing="ij")
+    points = np.column_stack([M.ravel(), Kk.ravel()])
+    if samples is not None:
+        points = np.vstack([points, samples])
+    designs, sample_metrics, status = {}, {}, {}
+    jobs = []
+    for spec in specs:
+        problem_, spec_, design = _design_in_process(path, spec.name)
+        status[spec.name] = design.status
+        if design.status == "ok" and design.controller is None and scheduler is None:
+            jobs.append((spec.name, "vectorised", None))
+        else:
+            step = max(1, chunk_points)
+            for start in range(0, len(points), step):
+                jobs.append((spec.name, "chunk", (start, min(start + step, len(points)))))
+    results = {s.name: {} for s in specs}
+    runner = _Runner(workers, scheduler)
+    try:
+        futures = []
+        for name, kind, span in jobs:
+            if kind == "vectorised":
+                futures.append((name, None, runner.local(_vectorised, path, name, mus, ks, samples, sw.responses)))
+            else:
+                a, b = span
+                futures.append((name, span, runner.submit(evaluate_chunk, path, name, points[a:b, 0],
+                                                          points[a:b, 1], sw.responses)))
+        for done, (name, span, fut) in enumerate(futures, 1):
+            value = runner.result(fut)
+            if span is None:
+                results[name]["grid"] = value
+            else:
+                results[name].setdefault("chunks", []).append((span, value))
+            if progress:
+                progress(done, len(futures))
+    finally:
+        runner.close()
+    n_grid = len(mus) * len(ks)
+    for spec in specs:
+        r = results[spec.name]
+        if "grid" in r:
+            grid, samp = r["grid"]
+        else:
+            merged = _merge_chunks(r["chunks"], len(points))
+            grid = {m: v[:n_grid].reshape(len(mus), len(ks)) for m, v in merged.items()}
+            samp = {m: v[n_grid:] for m, v in merged.items()} if samples is not None else {}
+        designs[spec.name] = grid
+        if samples is not None:
+            sample_metrics[spec.name] = samp
+    return SweepResult(mus, ks, designs, samples, sample_metrics, status)
+
+
+def _vectorised(path, name, mus, ks, samples, responses):
+    problem, spec, design = _design_in_process(path, name)
+    K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
+    region = _region_of(spec)
+    grid = modal_metrics_grid(problem.plant, K, mus, ks, region)
+    if responses:
+        M, Kk = np.meshgrid(mus, ks, indexing="ij")
+        resp = response_metrics_points(problem.plant, K, M.ravel(), Kk.ravel(), problem.simulation.settling_band,
+                                       problem.simulation.t_final)
+        grid.update({m: v.reshape(len(mus), len(ks)) for m, v in resp.items()})
+    samp = {}
+    if samples is not None:
+        samp = evaluate_chunk(path, name, samples[:, 0], samples[:, 1], responses)
+    return grid, samp
+
+
+def _merge_chunks(chunks, n):
+    names = chunks[0][1].keys()
+    out = {m: np.full(n, np.nan) for m in names}
+    for (a, b), value in chunks:
+        for m in names:
+            out[m][a:b] = value[m]
+    return out
+
+
+class _Runner:
+    """Where chunks run: this process, local worker processes, or a Dask cluster."""
+
+    def __init__(self, workers, scheduler):
+        self.client = self.pool = None
+        if scheduler:
+            try:
+                from dask.distributed import Client
+            except ImportError as e:  # pragma: no cover - dask is a dependency
+                raise ProblemError(f"dask.distributed is not installed: {e}", key="--scheduler") from None
+            try:
+                self.client = Client(scheduler, timeout="10s")
+            except (OSError, TimeoutError) as e:
+                raise ProblemError(f"cannot reach the Dask scheduler: {e}", key="--scheduler") from None
+        else:
+            workers = (os.cpu_count() or 1) if workers is None else workers
+            if workers < 1:
+                raise ProblemError(f"must be >= 1, got {workers}", key="--workers")
+        self.workers = workers
+
+    def local(self, fn, *args):
+        return ("value", fn(*args))
+
+    def submit(self, fn, *args):
+        if self.client is not None:
+            return ("dask", self.client.submit(fn, *args, pure=False))
+        if self.workers and self.workers > 1:
+            if self.pool is None:   # started only when a chunk needs it (MPC designs)
+                import multiprocessing
+                from concurrent.futures import ProcessPoolExecutor
+
+                self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+            return ("pool", self.pool.submit(fn, *args))
+        return ("value", fn(*args))
+
+    def result(self, handle):
+        kind, value = handle
+        return value.result() if kind in ("dask", "pool") else value
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+        if self.client is not None:
+            self.client.close()

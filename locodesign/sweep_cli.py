@@ -1,0 +1,89 @@
+"""``locodesign sweep``: run the robustness sweep and write sweep.json, sweep.npz and heatmaps."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from .report.results import jsonable
+
+LABELS = {"spectral_abscissa": "max Re s (1/s), rigid modes excluded", "min_damping": "min damping",
+          "in_region": "poles in the design's region (1 = yes)", "settling_time_v1": "settling time of v1 (s)",
+          "settling_time_deflection": "settling time of the deflection (s)",
+          "peak_deflection": "peak coupler deflection (m)", "peak_force": "peak |F| (N)",
+          "max_force_violation": "force limit exceeded by (N)"}
+
+
+def sweep_dict(result, problem) -> dict:
+    out = {"mu": result.mu, "k": result.k, "designs": {}}
+    for name, metrics in result.designs.items():
+        out["designs"][name] = dict(metrics, status=result.status.get(name), worst=result.worst(name))
+    if result.samples is not None:
+        out["samples"] = {"points": result.samples, "designs": result.sample_metrics}
+    if problem.box is not None:
+        b = problem.box
+        out["box"] = {"mu": [b.mu.low, b.mu.high], "k": [b.k.low, b.k.high]}
+    out["nominal"] = {"mu": problem.plant.mu, "k": problem.plant.k}
+    return jsonable(out)
+
+
+def write_sweep(result, problem, out) -> list[str]:
+    from .report.figures import heatmap_figure
+
+    (out / "sweep.json").write_text(json.dumps(sweep_dict(result, problem), allow_nan=False) + "\n")
+    arrays = {"mu": result.mu, "k": result.k}
+    for name, metrics in result.designs.items():
+        for metric, values in metrics.items():
+            arrays[f"{name}/{metric}"] = np.asarray(values, dtype=float)
+    np.savez_compressed(out / "sweep.npz", **arrays)
+    written = ["sweep.json", "sweep.npz"]
+    nominal = (problem.plant.mu, problem.plant.k)
+    for name, metrics in result.designs.items():
+        for metric, values in metrics.items():
+            if np.all(np.isnan(np.asarray(values, dtype=float))):
+                continue
+            file = f"sweep_{_slug(name)}_{metric}.png"
+            heatmap_figure(result.mu, result.k, values, out / file, f"{name}: {LABELS.get(metric, metric)}",
+                           problem.box, nominal, LABELS.get(metric, metric))
+            written.append(file)
+    return written
+
+
+def _slug(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def run_sweep_command(args, problem, console) -> int:
+    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+    from rich.table import Table
+
+    from .cli import publish
+    from .errors import ProblemError
+    from .sweep import run_sweep
+
+    if problem.sweep is None:
+        raise ProblemError("the problem has no [sweep] section (mu = {min, max, n}, k = {min, max, n})",
+                           key="sweep", file=problem.path)
+    with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
+                  TimeRemainingColumn(), console=console, transient=True) as bar:
+        task = bar.add_task("sweep", total=None)
+        result = run_sweep(problem, args.design, args.workers, args.scheduler,
+                           progress=lambda done, total: bar.update(task, completed=done, total=total))
+    with publish(args.out) as tmp:
+        written = write_sweep(result, problem, tmp)
+    table = Table(title=f"worst case over the sweep grid ({len(result.mu)} x {len(result.k)} points)",
+                  title_justify="left")
+    for col in ("design", "max Re s", "at (mu, k)", "min damping", "all in region", "peak defl m", "peak F N"):
+        table.add_column(col, justify="left" if col == "design" else "right")
+    for name in result.designs:
+        w = result.worst(name)
+        get = lambda m: f"{w[m]['value']:.4g}" if m in w else "-"
+        where = f"({w['spectral_abscissa']['mu']:.4g}, {w['spectral_abscissa']['k']:.4g})" \
+            if "spectral_abscissa" in w else "-"
+        inside = ("yes" if w["in_region"]["value"] == 1 else "no") if "in_region" in w else "-"
+        table.add_row(name, get("spectral_abscissa"), where, get("min_damping"), inside, get("peak_deflection"),
+                      get("peak_force"))
+    console.print(table)
+    console.print(f"wrote {len(written)} files to {args.out}")
+    return 0 if all(s == "ok" for s in result.status.values()) else 1
