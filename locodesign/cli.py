@@ -111,8 +111,14 @@ def cmd_compare(args) -> int:
     console = _console()
     with console.status("designing") as status:
         result = run_problem(problem, args.design, on_design=lambda n: status.update(f"designing {n}"))
+        robustness = []
+        if problem.sweep is not None:
+            from .sweep import robustness_summary
+
+            status.update("robustness over the [sweep] grid")
+            robustness = robustness_summary(problem, result.evaluations)
     with publish(args.out) as tmp:
-        written = write_compare(result, tmp)
+        written = write_compare(result, tmp, robustness=robustness)
     print_comparison(console, result)
     console.print(f"wrote {', '.join(written)} to {args.out}")
     return EXIT_OK if result.all_ok else EXIT_DESIGN_FAILED

@@ -424,3 +424,35 @@ class _Runner:
             self.pool.shutdown()
         if self.client is not None:
             self.client.close()
+
+
+def robustness_summary(problem, evaluations) -> list[dict]:
+    """Worst case of the modal metrics over the [sweep] grid for every design with a gain,
+    ranked by the worst spectral abscissa (the slowest decay anywhere on the grid)."""
+    if problem.sweep is None:
+        return []
+    mus, ks = problem.sweep.mu.values(), problem.sweep.k.values()
+    rows = []
+    for ev in evaluations:
+        d = ev.design
+        if d is None or d.status != "ok" or (d.K is None and d.method != "open-loop"):
+            continue
+        K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if d.K is None else d.K
+        region = _region_of(problem.design_spec(d.name))
+        if d.dt is None:
+            grid = modal_metrics_grid(problem.plant, K, mus, ks, region)
+        else:
+            M, Kk = np.meshgrid(mus, ks, indexing="ij")
+            grid = modal_metrics_points(problem.plant, K, M.ravel(), Kk.ravel(), region, dt=d.dt,
+                                        grid_shape=(len(mus), len(ks)))
+        result = SweepResult(mus, ks, {d.name: grid})
+        w = result.worst(d.name)
+        rows.append({"name": d.name, "worst_spectral_abscissa": w["spectral_abscissa"]["value"],
+                     "at": [w["spectral_abscissa"]["mu"], w["spectral_abscissa"]["k"]],
+                     "worst_min_damping": w["min_damping"]["value"],
+                     "all_in_region": bool(w["in_region"]["value"] == 1.0),
+                     "region": region.describe() if region else "open left half-plane"})
+    rows.sort(key=lambda r: (np.inf if not np.isfinite(r["worst_spectral_abscissa"]) else r["worst_spectral_abscissa"]))
+    for rank, r in enumerate(rows, 1):
+        r["rank"] = rank
+    return rows

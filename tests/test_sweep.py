@@ -1,0 +1,121 @@
+"""Robustness sweeps (issue 6): agreement with the evaluator, robust regions, Dask, memory guard."""
+
+import json
+
+import numpy as np
+import pytest
+
+import locodesign as ld
+from locodesign.cli import main
+from locodesign.problem import problem_from_dict
+from locodesign.spectrum import CharPolyGrid, quartic_roots
+from locodesign.sweep import modal_metrics_grid, response_metrics_points, run_sweep
+from conftest import PROBLEMS
+
+import tomllib
+
+
+def write_problem(tmp_path, name, sweep, designs=None):
+    """A copy of problems/NAME with another [sweep] (and only some designs)."""
+    text = (PROBLEMS / name).read_text()
+    data = tomllib.loads(text)
+    head = text.split("[sweep]")[0]
+    if designs is not None:
+        blocks = head.split("[[design]]")
+        keep = [b for b in blocks[1:] if any(f'name = "{d}"' in b for d in designs)]
+        tail = blocks[-1].split("[simulation]")
+        head = blocks[0] + "".join("[[design]]" + b for b in keep)
+        if "[simulation]" not in head:
+            head += "[simulation]" + tail[1] if len(tail) > 1 else ""
+    path = tmp_path / name
+    path.write_text(head + "[sweep]\n" + sweep)
+    return ld.load_problem(path)
+
+
+def test_quartic_roots_match_numpy_eigvals():
+    rng = np.random.default_rng(4)
+    A = rng.normal(size=(5000, 4, 4))
+    from locodesign.spectrum import char_poly4
+
+    ours = np.sort_complex(quartic_roots(char_poly4(A)))
+    ref = np.sort_complex(np.linalg.eigvals(A))
+    scale = np.abs(ref).max(axis=1, keepdims=True)
+    assert np.max(np.abs(ours - ref) / scale) < 1e-9
+
+
+def test_char_poly_grid_is_exact():
+    p = ld.Plant.paper()
+    K = np.array([[49.3, 70.0, -4.6, 63.7]])
+    grid = CharPolyGrid(p, K, (0.001, 0.01), (2.5, 10.0))
+    mus, ks = np.array([0.001, 0.0037, 0.01]), np.array([2.5, 6.1, 10.0])
+    for i, m in enumerate(mus):
+        for j, k in enumerate(ks):
+            ref = np.poly(p.A_at(m, k) - p.B @ K)[1:]
+            assert np.allclose(grid.on_grid(mus, ks)[i, j], ref, rtol=1e-12, atol=1e-14)
+
+
+@pytest.mark.parametrize("name", ["paper-gain", "max-damping", "lqr"])
+def test_sweep_at_the_nominal_point_equals_the_evaluator(paper_problem, name):
+    p = paper_problem.plant
+    d = ld.run_design(paper_problem.design_spec(name), p)
+    ev = ld.evaluate(d, x0=paper_problem.x0, t_final=60.0)
+    modal = modal_metrics_grid(p, d.K, np.array([p.mu, 0.005]), np.array([p.k, 7.0]))
+    assert modal["spectral_abscissa"][0, 0] == pytest.approx(ev.metrics["spectral_abscissa"], rel=1e-12)
+    assert modal["min_damping"][0, 0] == pytest.approx(ev.metrics["min_damping"], rel=1e-12)
+    resp = response_metrics_points(p, d.K, np.array([p.mu]), np.array([p.k]), 0.02, 60.0)
+    for metric in ("settling_time_v1", "settling_time_deflection"):
+        assert resp[metric][0] == pytest.approx(ev.metrics[metric], abs=0.02)
+    for metric in ("peak_deflection", "peak_force"):
+        assert resp[metric][0] == pytest.approx(ev.metrics[metric], rel=1e-4)
+
+
+def test_robust_lmi_design_is_in_its_region_on_every_grid_point(tmp_path):
+    problem = write_problem(tmp_path, "robust-box.toml",
+                            "mu = { min = 0.001, max = 0.01, n = 60 }\nk = { min = 2.5, max = 10.0, n = 60 }\n"
+                            "responses = false\n", designs=["region-robust", "region-nominal"])
+    result = run_sweep(problem, workers=1)
+    assert np.all(result.designs["region-robust"]["in_region"] == 1.0)
+    assert np.all(result.designs["region-robust"]["spectral_abscissa"] <= -0.1)
+    assert not np.all(result.designs["region-nominal"]["in_region"] == 1.0)   # why robust = true exists
+
+
+def test_dask_and_local_runs_give_identical_results(tmp_path):
+    from dask.distributed import LocalCluster
+
+    problem = write_problem(tmp_path, "force-limited.toml",
+                            "mu = { min = 0.001, max = 0.01, n = 2 }\nk = { min = 2.5, max = 10.0, n = 2 }\n"
+                            "samples = 2\n", designs=["mpc-casadi"])
+    problem = ld.load_problem(problem.path)
+    local = run_sweep(problem, workers=1, chunk_points=3)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+        remote = run_sweep(problem, scheduler=cluster.scheduler_address, chunk_points=3)
+    for metric, values in local.designs["mpc-casadi"].items():
+        assert np.array_equal(values, remote.designs["mpc-casadi"][metric], equal_nan=True), metric
+    for metric, values in local.sample_metrics["mpc-casadi"].items():
+        assert np.array_equal(values, remote.sample_metrics["mpc-casadi"][metric], equal_nan=True), metric
+
+
+def test_a_grid_too_big_for_memory_is_refused_before_any_work(tmp_path, capsys):
+    path = tmp_path / "huge.toml"
+    text = (PROBLEMS / "paper.toml").read_text().split("[sweep]")[0]
+    path.write_text(text + "[sweep]\nmu = { min = 0.001, max = 0.01, n = 100000 }\n"
+                           "k = { min = 2.5, max = 10.0, n = 100000 }\n")
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "sweep" in err and "GiB" in err and not out.exists()
+
+
+def test_sweep_command_writes_the_contract(tmp_path):
+    problem = write_problem(tmp_path, "paper.toml",
+                            "mu = { min = 0.001, max = 0.01, n = 5 }\nk = { min = 2.5, max = 10.0, n = 4 }\n"
+                            "samples = 3\n")
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(problem.path), "--out", str(out)]) == 0
+    data = json.loads((out / "sweep.json").read_text())
+    assert len(data["mu"]) == 5 and len(data["k"]) == 4
+    sa = data["designs"]["paper-gain"]["spectral_abscissa"]
+    assert len(sa) == 5 and len(sa[0]) == 4
+    assert data["designs"]["paper-gain"]["worst"]["spectral_abscissa"]["mu"] == 0.001
+    assert len(data["samples"]["points"]) == 3
+    assert (out / "sweep.npz").exists() and list(out.glob("sweep_paper-gain_*.png"))
