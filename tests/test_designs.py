@@ -161,3 +161,17 @@ def test_bad_design_specs_exit_2_naming_the_key(text, key, tmp_path, capsys):
     assert main(["eig", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error: ") and key in err and len(err.splitlines()) == 1
+
+
+def test_slicot_lyapunov_matches_scipy():
+    from scipy.linalg import solve_continuous_lyapunov
+
+    from locodesign.designs.lqr import lyapunov
+
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(8, 8)) - 4 * np.eye(8)
+    Q = rng.normal(size=(8, 8))
+    Q = Q @ Q.T
+    X = lyapunov(A, Q)
+    assert np.allclose(A.T @ X + X @ A + Q, 0, atol=1e-10)
+    assert np.allclose(X, solve_continuous_lyapunov(A.T, -Q), rtol=1e-10)

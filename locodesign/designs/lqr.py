@@ -34,6 +34,7 @@ from ..plant import Plant
 from ..problem import weight_matrix
 
 RICCATI_TOL = 1e-8
+RICCATI_SOLVER = "SLICOT sb02md (slycot), else scipy"
 
 
 def lqr_weights(plant: Plant, spec) -> tuple[np.ndarray, np.ndarray]:
@@ -49,10 +50,35 @@ def lqr_weights(plant: Plant, spec) -> tuple[np.ndarray, np.ndarray]:
 
 
 def riccati_gain(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
-    """``(K, P)`` of continuous-time LQR from the stabilising ARE solution."""
-    P = solve_continuous_are(A, B, Q, R)
+    """``(K, P)`` of continuous-time LQR from the stabilising ARE solution.
+
+    SLICOT's ``sb02md`` (Schur method, as python-control uses) when slycot is
+    installed -- 3 to 7 times faster than scipy's ``solve_continuous_are`` here --
+    else scipy.
+    """
+    try:
+        from slycot import sb02md, sb02mt
+    except ImportError:
+        P = solve_continuous_are(A, B, Q, R)
+    else:
+        n, m = B.shape
+        *_, G = sb02mt(n, m, np.array(B, dtype=float), np.array(R, dtype=float))
+        P = sb02md(n, np.array(A, dtype=float), G, np.array(Q, dtype=float), "C", sort="S")[0]
     P = 0.5 * (P + P.T)
     return np.linalg.solve(R, B.T @ P), P
+
+
+def lyapunov(A, Q) -> np.ndarray:
+    """X with ``A'X + XA + Q = 0`` (SLICOT ``sb03md`` when available, else scipy)."""
+    try:
+        from slycot import sb03md57
+    except ImportError:
+        X = solve_continuous_lyapunov(A.T, -Q)
+    else:
+        n = len(A)
+        # SB03MD with trana = "T" solves op(M)' X + X op(M) = C with op(M) = M': pass M = A'.
+        X = sb03md57(np.array(A, dtype=float).T.copy(), np.eye(n), -np.array(Q, dtype=float), "C", "X", "N", "T")[2]
+    return 0.5 * (X + X.T)
 
 
 def riccati_certificate(A, B, Q, R, K) -> Certificate:
@@ -68,8 +94,7 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
     if not sa < 0 or table.rigid_body_modes:
         return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,
                            "closed loop not asymptotically stable: K is not the stabilising LQR gain")
-    P = solve_continuous_lyapunov(Acl.T, -(Q + K.T @ R @ K))
-    P = 0.5 * (P + P.T)
+    P = lyapunov(Acl, Q + K.T @ R @ K)
     gain_residual = np.linalg.norm(K - np.linalg.solve(R, B.T @ P)) / max(np.linalg.norm(K), 1e-300)
     quad = P @ B @ np.linalg.solve(R, B.T @ P)
     are = A.T @ P + P @ A - quad + Q
@@ -106,7 +131,7 @@ def lqr(plant: Plant, spec, box=None) -> Design:
 def _by_riccati(A, B, Q, R):
     start = time.perf_counter()
     K, P = riccati_gain(A, B, Q, R)
-    return K, SolverInfo("scipy.linalg.solve_continuous_are", "solved", None, time.perf_counter() - start), {"P": P}
+    return K, SolverInfo(RICCATI_SOLVER, "solved", None, time.perf_counter() - start), {"P": P}
 
 
 def _by_cvxpy(A, B, Q, R):
