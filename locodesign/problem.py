@@ -171,6 +171,7 @@ class LmiRegionSpec(_DesignBase, RegionKeys):
     method: Literal["lmi-region"]
     robust: bool = False
     objective: Literal["gain", "none"] = "gain"
+    modeler: Literal["direct", "cvxpy"] = "direct"
 
 
 class _PerformanceSpec(_DesignBase, RegionKeys):

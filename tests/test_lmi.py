@@ -116,3 +116,25 @@ def test_infeasible_design_does_not_stop_the_others(tmp_path):
     status = {d["name"]: d["status"] for d in data["designs"]}
     assert status == {"lqr": "ok", "too-fast": "infeasible", "fast-and-gentle": "infeasible"}
     assert next(d for d in data["designs"] if d["name"] == "too-fast")["K"] is None
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_direct_clarabel_assembly_equals_cvxpy(robust):
+    problem = ld.load_problem(PROBLEMS / "robust-box.toml")
+    results = {}
+    for modeler in ("direct", "cvxpy"):
+        spec = LmiRegionSpec(name="r", method="lmi-region", alpha=0.1, min_damping=0.5, max_frequency=2.0,
+                             robust=robust, modeler=modeler)
+        results[modeler] = lmi_region(problem.plant, spec, problem.box)
+    a, b = results["direct"], results["cvxpy"]
+    assert a.status == b.status == "ok" and a.certificate.passed and b.certificate.passed
+    assert a.details["bound"] == pytest.approx(b.details["bound"], rel=1e-6)
+    assert np.allclose(a.K, b.K, rtol=1e-4)
+
+
+def test_svec_matches_clarabel_convention():
+    from locodesign.designs.lmi_direct import svec
+
+    M = np.array([[1.0, 2.0, 4.0], [2.0, 3.0, 5.0], [4.0, 5.0, 6.0]])
+    s2 = np.sqrt(2.0)
+    assert np.allclose(svec(M), [1.0, 2 * s2, 3.0, 4 * s2, 5 * s2, 6.0])

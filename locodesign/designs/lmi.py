@@ -111,6 +111,7 @@ class LmiProblem:
     Qx: np.ndarray | None = None
     R: np.ndarray | None = None
     gamma: float | None = None        # hinf only: fix gamma and maximise min eig(Q) instead
+    modeler: str = "direct"           # region designs: "direct" (Clarabel, lmi_direct) or "cvxpy"
 
 
 def _performance_matrices(Qx, R, n, m):
@@ -122,7 +123,53 @@ def _performance_matrices(Qx, R, n, m):
 
 
 def solve_lmi(problem: LmiProblem, tol: float = 1e-8) -> LmiResult:
-    """Build and solve with CVXPY + Clarabel; re-check in numpy."""
+    """Build and solve with Clarabel (directly for region designs, else through CVXPY); re-check in numpy."""
+    if problem.objective in ("gain", "none") and problem.modeler == "direct":
+        return _solve_region_direct(problem, tol)
+    return _solve_with_cvxpy(problem, tol)
+
+
+def _solve_region_direct(problem: LmiProblem, tol: float) -> LmiResult:
+    """The region LMIs of :func:`region_blocks`, assembled for Clarabel by :mod:`.lmi_direct`."""
+    from .lmi_direct import STATUS, AffineLmiProblem
+
+    start = time.perf_counter()
+    Av = np.asarray(problem.A_vertices)
+    n, m = problem.B.shape
+    scale = 1.0 / np.abs(problem.B).max()
+    Bs = problem.B * scale
+    gain = problem.objective == "gain"
+    lp = AffineLmiProblem(n, m, with_t=gain)
+    lp.add_psd(lambda Q, W, t: Q, shift=Q_FLOOR)
+    if gain:
+        lp.add_psd(lambda Q, W, t: np.block([[t * np.eye(m), W], [W.T, Q]]))
+    for A in Av:
+        for name in region_blocks(A, Bs, np.eye(n), np.zeros((m, n)), problem.region, np.block):
+            lp.add_psd(lambda Q, W, t, A=A, name=name: -region_blocks(A, Bs, Q, W, problem.region, np.block)[name],
+                       shift=EPS)
+    cost = np.zeros(lp.n_x)
+    if gain:
+        cost[-1] = 1.0
+    sol, assembled = lp.solve(cost, tol)
+    build = time.perf_counter() - start - sol.solve_time
+    status = STATUS.get(str(sol.status), str(sol.status))
+    solver = SolverInfo("CLARABEL (direct)", status, int(sol.iterations), float(sol.solve_time), build)
+    if status.startswith("infeasible"):
+        return LmiResult("infeasible", None, None, None, solver, message=f"Clarabel: {status}")
+    if status not in ("optimal", "optimal_inaccurate"):
+        return LmiResult("failed", None, None, None, solver, message=f"Clarabel: {status}")
+    Qv, Wv, t = lp.unpack(np.asarray(sol.x))
+    K = scale * np.linalg.solve(Qv, Wv.T).T
+    cost_value = float(scale * np.sqrt(max(t, 0.0) / Q_FLOOR)) if gain else None
+
+    class _Value:   # the re-check reads cost_var.value
+        value = t
+
+    return LmiResult("ok", K, Qv, Wv, solver, cost_value,
+                     block_max_eig=_recheck_blocks(problem, Av, Bs, Qv, Wv, _Value, {}))
+
+
+def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
     import cvxpy as cp
 
     start = time.perf_counter()
@@ -310,7 +357,8 @@ def _to_design(spec, plant, box, result: LmiResult, region: Region, robust: bool
 def lmi_region(plant: Plant, spec, box=None) -> Design:
     """Poles of ``A - BK`` in the region, for the nominal plant or the whole box."""
     region = Region.from_spec(spec)
-    problem = LmiProblem(_vertices(plant, box, spec.robust), np.asarray(plant.B), region, spec.objective)
+    problem = LmiProblem(_vertices(plant, box, spec.robust), np.asarray(plant.B), region, spec.objective,
+                         modeler=spec.modeler)
     result = solve_lmi(problem)
     design = _to_design(spec, plant, box, result, region, spec.robust, {"robust": spec.robust})
     if design.status == "infeasible":
