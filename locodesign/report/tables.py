@@ -1,0 +1,83 @@
+"""Plain-text and markdown tables: the modal table as the paper prints it, metrics.
+
+Numbers are printed from the same arrays the JSON holds, in the paper's
+``%.2e`` format by default; a rigid-body mode prints as ``0`` with damping
+``-`` and its label, never with a made-up damping.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..modal import RIGID_BODY, ModalTable
+
+METRIC_LABELS = {
+    "spectral_abscissa": ("spectral abscissa", "1/s"),
+    "min_damping": ("min damping", ""),
+    "settling_time_v1": ("settling time v1", "s"),
+    "settling_time_deflection": ("settling time deflection", "s"),
+    "peak_deflection": ("peak coupler deflection", "m"),
+    "peak_force": ("peak force", "N"),
+    "control_energy": ("control energy int F^2 dt", "N^2 s"),
+    "gain_margin_db": ("gain margin", "dB"),
+    "phase_margin_deg": ("phase margin", "deg"),
+    "rigid_body_modes": ("rigid-body modes", ""),
+    "max_force_violation": ("force limit exceeded by", "N"),
+    "median_solve_time_s": ("median solve time", "s"),
+}
+
+
+def fmt(x: float | None, digits: int = 3) -> str:
+    """A number in ``%.{digits-1}e`` form; ``inf``, ``-`` for missing."""
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "-"
+    if math.isinf(x):
+        return "inf" if x > 0 else "-inf"
+    return f"{x:.{digits - 1}e}"
+
+
+def eigenvalue_text(s: complex, digits: int = 3) -> str:
+    """``-6.43e-02 + 4.93e-01i`` as the paper prints a pole."""
+    if s.imag == 0:
+        return fmt(s.real, digits) if s != 0 else "0"
+    sign = "+" if s.imag > 0 else "-"
+    return f"{fmt(s.real, digits)} {sign} {fmt(abs(s.imag), digits)}i"
+
+
+def modal_rows(table: ModalTable, digits: int = 3) -> list[list[str]]:
+    """Rows ``[eigenvalue, damping, frequency, kind]`` as strings."""
+    rows = []
+    for s, z, w, kind in zip(table.poles, table.damping, table.frequency, table.kind):
+        rows.append([eigenvalue_text(complex(s), digits), "-" if kind == RIGID_BODY else fmt(float(z), digits),
+                     fmt(float(w), digits) if kind != RIGID_BODY else "0", kind])
+    return rows
+
+
+MODAL_HEADER = ["Eigenvalue", "Damping", "Frequency (rad/s)", "Mode"]
+
+
+def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def plain_table(header: list[str], rows: list[list[str]]) -> str:
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
+    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+    return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
+
+
+def metric_value(name: str, value: float | None) -> str:
+    if name == "rigid_body_modes":
+        return "-" if value is None else str(int(value))
+    return fmt(value, 4)
+
+
+def gain_text(K) -> str:
+    if K is None:
+        return "-"
+    K = np.atleast_2d(K)
+    return "; ".join("[" + ", ".join(f"{v:.6g}" for v in row) + "]" for row in K)

@@ -1,0 +1,50 @@
+"""Tables printed to the terminal with rich (the same rows as report.md)."""
+
+from __future__ import annotations
+
+from rich.table import Table
+
+from .document import certificate_text, metric_rows
+from .tables import MODAL_HEADER, gain_text, modal_rows
+
+
+def _modal(title: str, table, digits: int = 3) -> Table:
+    t = Table(title=title, title_justify="left")
+    for h in MODAL_HEADER:
+        t.add_column(h, justify="right" if h != "Mode" else "left")
+    for row in modal_rows(table, digits):
+        t.add_row(*row)
+    return t
+
+
+def print_modal_tables(console, result, digits: int = 3) -> None:
+    console.print(_modal("open loop", result.open_loop.modal, digits))
+    for ev in result.evaluations:
+        title = f"{ev.name} ({ev.method})"
+        if ev.modal is None:
+            console.print(f"[bold]{title}[/]: {ev.status}" + (f": {ev.design.message}" if ev.design else ""))
+            continue
+        console.print(_modal(title, ev.modal, digits))
+        console.print(f"  K = {gain_text(ev.K)}")
+        console.print(f"  certificate: {certificate_text(ev.design)}")
+
+
+SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_time_v1": "Ts v1 s",
+         "settling_time_deflection": "Ts defl s", "peak_deflection": "defl m", "peak_force": "F N",
+         "control_energy": "F^2 dt", "gain_margin_db": "GM dB", "phase_margin_deg": "PM deg",
+         "rigid_body_modes": "rigid"}
+
+
+def print_comparison(console, result) -> None:
+    """Modal tables, then one row per design (metrics of the impulse response)."""
+    print_modal_tables(console, result)
+    header, rows = metric_rows(result.evaluations)
+    names = [m for m in SHORT if any(m in ev.metrics for ev in result.evaluations)]
+    t = Table(title="comparison: unit force impulse on the engine (2 % settling)", title_justify="left")
+    t.add_column("design")
+    for m in names:
+        t.add_column(SHORT[m], justify="right")
+    for j, ev in enumerate(result.evaluations):
+        cells = [row[j + 1] for row in rows] if ev.status == "ok" else [ev.status] + [""] * (len(rows) - 1)
+        t.add_row(ev.name, *cells)
+    console.print(t)

@@ -1,0 +1,50 @@
+"""Write the ``compare`` outputs: results.json, report.md, report.html and figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from . import figures
+from .document import html_report, markdown_report
+from .tables import markdown_table
+from .results import dumps, results_dict, timings_dict
+
+
+def robustness_section(rows, problem) -> list[str]:
+    if not rows:
+        return []
+    sw = problem.sweep
+    header = ["rank", "design", "worst max Re s (1/s)", "at (mu, k)", "worst min damping", "in its region everywhere"]
+    body = [[str(r["rank"]), r["name"], f"{r['worst_spectral_abscissa']:.4e}", f"({r['at'][0]:.4g}, {r['at'][1]:.4g})",
+             f"{r['worst_min_damping']:.4e}", ("yes" if r["all_in_region"] else "no") + f" ({r['region']})"]
+            for r in rows]
+    return ["## Robustness over the [sweep] grid", "",
+            f"mu in [{sw.mu.min:g}, {sw.mu.max:g}] ({sw.mu.n} points), k in [{sw.k.min:g}, {sw.k.max:g}] "
+            f"({sw.k.n} points); rigid-body modes excluded. Ranked by the worst spectral abscissa. "
+            "`locodesign sweep` adds response metrics and heatmaps.", "",
+            markdown_table(header, body), ""]
+
+
+def write_compare(result, out: Path, extra_sections=(), extra_results=None, robustness=()) -> list[str]:
+    evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.status == "ok"]
+    extra_sections = list(robustness_section(list(robustness), result.problem)) + list(extra_sections)
+    if robustness:
+        extra_results = dict(extra_results or {}, robustness=list(robustness))
+    made = {
+        "Impulse responses (paper Figs. 2, 5 and 7)": figures.response_figure(
+            evaluations, "impulse", out / "impulse.png", "Impulse response: unit force impulse on the engine").name,
+        "Initial-condition responses": figures.response_figure(
+            evaluations, "initial", out / "initial.png", "Response from [simulation] x0").name,
+        "Step responses": figures.response_figure(
+            evaluations, "step", out / "step.png", "Unit force step on the engine").name,
+        "Bode (paper Figs. 3 and 6)": figures.bode_figure(evaluations, out / "bode.png").name,
+        "Root locus (paper Fig. 4)": figures.root_locus_figure(evaluations, out / "root_locus.png").name,
+        "Pole map": figures.pole_map_figure(evaluations, out / "poles.png").name,
+    }
+    md = markdown_report(result, made, list(extra_sections))
+    (out / "report.md").write_text(md)
+    (out / "report.html").write_text(html_report(md, out))
+    (out / "results.json").write_text(dumps(results_dict(result.open_loop, list(result.evaluations),
+                                                         extra=extra_results)) + "\n")
+    (out / "timings.json").write_text(dumps(timings_dict(result.evaluations)) + "\n")
+    return ["results.json", "report.md", "report.html", "timings.json"] + list(made.values())
