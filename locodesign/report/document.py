@@ -83,7 +83,8 @@ def html_report(markdown: str, out_dir: Path) -> str:
             while i < len(lines) and lines[i].startswith("|"):
                 block.append(lines[i])
                 i += 1
-            cells = [[html.escape(c.strip()) for c in row.strip("|").split("|")] for row in block]
+            cells = [[html.escape(c.strip().replace("\\|", "|")) for c in re.split(r"(?<!\\)\|", row.strip()[1:-1])]
+                     for row in block]
             head, rows = cells[0], cells[2:]
             body.append("<table><thead><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr></thead><tbody>"
                         + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)

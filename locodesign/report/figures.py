@@ -27,6 +27,18 @@ def _save(fig, path) -> Path:
     return path
 
 
+def _s_plane(fig, ax, title, path) -> Path:
+    """Axes, labels and legend of an s-plane plot, then save."""
+    ax.axvline(0, color="k", lw=0.5)
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("Re s (1/s)")
+    ax.set_ylabel("Im s (rad/s)")
+    ax.set_title(title)
+    ax.legend(fontsize=8)
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
 def response_figure(evaluations, kind: str, path, title: str | None = None) -> Path:
     """v1, coupler deflection and F of one response kind, every design overlaid."""
     plt = _plt()
@@ -82,17 +94,10 @@ def root_locus_figure(evaluations, path) -> Path:
             gain = ev.design.details.get("gain")
             ax.plot(ev.modal.poles.real, ev.modal.poles.imag, "o", mfc="none", ms=9,
                     label=f"{ev.name} (g = {gain:.4g})")
-    ax.axvline(0, color="k", lw=0.5)
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_xlabel("Re s (1/s)")
-    ax.set_ylabel("Im s (rad/s)")
-    ax.set_title("Root locus of the output loop u = -g v1")
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return _s_plane(fig, ax, "Root locus of the output loop u = -g v1", path)
 
 
-def pole_map_figure(evaluations, path, region=None) -> Path:
+def pole_map_figure(evaluations, path) -> Path:
     """Closed-loop poles of every design in one s-plane."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(7, 6))
@@ -102,14 +107,7 @@ def pole_map_figure(evaluations, path, region=None) -> Path:
             continue
         ax.plot(ev.modal.poles.real, ev.modal.poles.imag, markers[i % len(markers)], mfc="none", ms=8,
                 label=ev.name)
-    ax.axvline(0, color="k", lw=0.5)
-    ax.axhline(0, color="k", lw=0.5)
-    ax.set_xlabel("Re s (1/s)")
-    ax.set_ylabel("Im s (rad/s)")
-    ax.set_title("Closed-loop poles")
-    ax.legend(fontsize=8)
-    ax.grid(True, alpha=0.3)
-    return _save(fig, path)
+    return _s_plane(fig, ax, "Closed-loop poles", path)
 
 
 def heatmap_figure(mu, k, values, path, title: str, box=None, nominal=None, label: str = "") -> Path:

@@ -59,8 +59,9 @@ MODAL_HEADER = ["Eigenvalue", "Damping", "Frequency (rad/s)", "Mode"]
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
-    lines += ["| " + " | ".join(r) + " |" for r in rows]
+    cell = lambda c: str(c).replace("|", "\\|")   # a literal | (as in |s| <= 2) must not split the cell
+    lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
     return "\n".join(lines)
 
 
