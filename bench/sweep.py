@@ -79,12 +79,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         text = (ROOT / "problems" / "force-limited.toml").read_text()
         path = Path(tmp) / "mpc.toml"
-        path.write_text(text + "\n[sweep]\nmu = { min = 0.001, max = 0.01, n = 4 }\nk = { min = 2.5, max = 10.0, n = 4 }\n")
+        path.write_text(text + "\n[sweep]\nmu = { min = 0.001, max = 0.01, n = 8 }\nk = { min = 2.5, max = 10.0, n = 8 }\n")
         mpc_problem = ld.load_problem(path)
         for workers in (1, 2):
             start = time.perf_counter()
-            run_sweep(mpc_problem, ["mpc-casadi"], workers=workers, chunk_points=4)
-            mpc_rates[workers] = 16 / (time.perf_counter() - start)
+            run_sweep(mpc_problem, ["mpc-casadi"], workers=workers, chunk_points=8)
+            mpc_rates[workers] = 64 / (time.perf_counter() - start)
 
     print(f"loop of numpy eigvals:        {loop_rate:,.0f} points/s")
     print(f"vectorised modal sweep:       {points:,} points in {sweep_s:.3f} s = {points / sweep_s:,.0f} points/s "
@@ -92,7 +92,7 @@ def main() -> None:
     print(f"max relative difference to numpy eigvals on 2000 points: {err:.2e}")
     print(f"peak RSS of this process:     {rss_mb:.0f} MB")
     print(f"response metrics 101 x 101:   {response_s:.2f} s")
-    print(f"MPC sweep (mpc-casadi, 4x4, t_final 60 s): {mpc_rates[1]:.2f} points/s with 1 worker, "
+    print(f"MPC sweep (mpc-casadi, 8x8, t_final 60 s): {mpc_rates[1]:.2f} points/s with 1 worker, "
           f"{mpc_rates[2]:.2f} with 2 (process start-up included)")
     print(json.dumps({"points": points, "sweep_s": round(sweep_s, 4), "points_per_s": round(points / sweep_s),
                       "loop_points_per_s": round(loop_rate), "speedup_vs_loop": round(points / sweep_s / loop_rate, 1),
