@@ -110,7 +110,7 @@ def cmd_compare(args) -> int:
     problem = _load(args.problem)
     console = _console()
     with console.status("designing") as status:
-        result = run_problem(problem, args.design, on_design=lambda n: status.update(f"designing {n}"))
+        result = run_problem(problem, args.design, on_design=status.update)
         robustness = []
         if problem.sweep is not None:
             from .sweep import robustness_summary

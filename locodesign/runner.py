@@ -59,15 +59,23 @@ def safe_design(spec, problem: Problem) -> Design:
 
 def run_problem(problem: Problem, names: list[str] | None = None, detail: bool = True,
                 on_design: Callable[[str], None] | None = None) -> RunResult:
-    """Design and evaluate; ``detail=False`` skips responses (for ``eig``)."""
-    designs = design_all(problem, names, on_design)
+    """Design and evaluate; ``detail=False`` skips responses (for ``eig``).
+
+    ``on_design(text)`` is told what is being done ("designing NAME", "evaluating NAME").
+    """
+    designs = design_all(problem, names, (lambda n: on_design(f"designing {n}")) if on_design else None)
     sim = problem.simulation
     kwargs = dict(x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, dt=sim.dt)
     ol = open_loop(problem.plant)
     if detail:
         from .evaluate import evaluate
 
-        evaluations = tuple(_safe_evaluate(d, kwargs) for d in designs)
+        evaluations = []
+        for d in designs:
+            if on_design:
+                on_design(f"evaluating {d.name}" + (" (closed-loop runs)" if d.controller is not None else ""))
+            evaluations.append(_safe_evaluate(d, kwargs))
+        evaluations = tuple(evaluations)
         return RunResult(problem, evaluate(ol, **kwargs), evaluations)
     light = lambda d: Evaluation(d.name, d.method, d.status, d.K, d.modal_table(), design=d)
     return RunResult(problem, light(ol), tuple(light(d) for d in designs))

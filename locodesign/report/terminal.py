@@ -32,7 +32,7 @@ def print_modal_tables(console, result, digits: int = 3) -> None:
 SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_time_v1": "Ts v1 s",
          "settling_time_deflection": "Ts defl s", "peak_deflection": "defl m", "peak_force": "F N",
          "control_energy": "F^2 dt", "gain_margin_db": "GM dB", "phase_margin_deg": "PM deg",
-         "rigid_body_modes": "rigid"}
+         "rigid_body_modes": "rigid", "max_force_violation": "F over N", "median_solve_time_s": "solve s"}
 
 
 def print_comparison(console, result) -> None:
