@@ -62,9 +62,9 @@ def main() -> None:
     box = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
     out = {}
     start = time.perf_counter()
-    casadi = ld.run_design(spec(backend="casadi"), plant)
+    mpc_casadi = ld.run_design(spec(backend="casadi"), plant)
     out["casadi_build_s"] = time.perf_counter() - start
-    out["casadi_step_s"], run = step_times(casadi, plant)
+    out["casadi_step_s"], run = step_times(mpc_casadi, plant)
     start = time.perf_counter()
     cvx = ld.run_design(spec(backend="cvxpy"), plant)
     out["cvxpy_build_s"] = time.perf_counter() - start
@@ -73,8 +73,8 @@ def main() -> None:
     robust = ld.run_design(spec(backend="casadi", robust=True), plant, box)
     out["robust9_build_s"] = time.perf_counter() - start
     out["robust9_step_s"], _ = step_times(robust, plant)
-    out["daqp_floor_step_s"], floor_diff = raw_daqp(casadi.controller.controller.qp, run)
-    K = casadi.K
+    out["daqp_floor_step_s"], floor_diff = raw_daqp(mpc_casadi.controller.controller.qp, run)
+    K = mpc_casadi.K
     start = time.perf_counter()
     for x in run.x:
         _ = -K @ x

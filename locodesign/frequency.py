@@ -64,9 +64,7 @@ def loop_margins(A, B, K, omega=None) -> Margins:
     def L(w):
         return frequency_response(A, B, K, np.atleast_1d(w))[:, 0, 0]
 
-    Lw = L(omega)
-    mag = np.abs(Lw)
-    phase = np.unwrap(np.angle(Lw))
+    phase = np.unwrap(np.angle(L(omega)))
 
     def crossings(f):
         v = f(omega)

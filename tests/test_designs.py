@@ -8,8 +8,8 @@ import locodesign as ld
 from locodesign import Plant
 from locodesign.designs.lqr import lqr, riccati_certificate
 from locodesign.designs.pole import place
-from locodesign.designs.robust_place import closed_loop_poly_map, robust_place
-from locodesign.problem import LqrSpec, PlaceSpec, RobustPlaceSpec
+from locodesign.designs.robust_place import closed_loop_poly_map
+from locodesign.problem import LqrSpec, PlaceSpec
 from conftest import PROBLEMS
 
 Q_PAPER, R_PAPER = [10.0, 1.0, 10.0, 1.0], 0.01

@@ -7,7 +7,7 @@ import pytest
 
 import locodesign as ld
 from locodesign.cli import main
-from locodesign.mpc.backends import CasadiController, CvxpyController
+from locodesign.mpc.backends import CasadiController
 from locodesign.mpc.closed_loop import simulate
 from locodesign.problem import MpcSpec
 from conftest import PROBLEMS

@@ -7,18 +7,15 @@ import pytest
 
 import locodesign as ld
 from locodesign.cli import main
-from locodesign.problem import problem_from_dict
 from locodesign.spectrum import CharPolyGrid, quartic_roots
 from locodesign.sweep import modal_metrics_grid, response_metrics_points, run_sweep
 from conftest import PROBLEMS
 
-import tomllib
 
 
 def write_problem(tmp_path, name, sweep, designs=None):
     """A copy of problems/NAME with another [sweep] (and only some designs)."""
     text = (PROBLEMS / name).read_text()
-    data = tomllib.loads(text)
     head = text.split("[sweep]")[0]
     if designs is not None:
         blocks = head.split("[[design]]")

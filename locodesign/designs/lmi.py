@@ -150,8 +150,8 @@ def _solve_region_direct(problem: LmiProblem, tol: float) -> LmiResult:
     cost = np.zeros(lp.n_x)
     if gain:
         cost[-1] = 1.0
-    sol, assembled = lp.solve(cost, tol)
-    build = time.perf_counter() - start - sol.solve_time
+    sol = lp.solve(cost, tol)
+    build = time.perf_counter() - start - float(sol.solve_time)   # assembling the blocks + Clarabel's setup
     status = STATUS.get(str(sol.status), str(sol.status))
     solver = SolverInfo("CLARABEL (direct)", status, int(sol.iterations), float(sol.solve_time), build)
     if status.startswith("infeasible"):
@@ -234,8 +234,9 @@ def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
             prob.solve(solver=cp.CLARABEL, tol_gap_abs=tol, tol_gap_rel=tol, tol_feas=tol, max_iter=200)
     except cp.error.SolverError as e:
         return LmiResult("failed", None, None, None, SolverInfo("CLARABEL", "error"), message=str(e))
-    build = prob.compilation_time or 0.0
     stats = prob.solver_stats
+    # Everything but the solver: building the expressions, CVXPY's compilation, unpacking.
+    build = time.perf_counter() - start - (stats.solve_time or 0.0)
     solver = SolverInfo("CVXPY + CLARABEL", prob.status, stats.num_iters, stats.solve_time, build)
     if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return LmiResult("infeasible", None, None, None, solver, message=f"Clarabel: {prob.status}")

@@ -12,8 +12,6 @@ compilation, and ``tests/test_lmi.py`` checks that both reach the same optimum.
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 from scipy import sparse
 
@@ -65,7 +63,6 @@ class AffineLmiProblem:
     def solve(self, cost: np.ndarray, tol: float = 1e-8):
         import clarabel
 
-        start = time.perf_counter()
         A = sparse.csc_matrix(np.vstack(self._A))
         b = np.concatenate(self._b)
         P = sparse.csc_matrix((self.n_x, self.n_x))
@@ -74,9 +71,7 @@ class AffineLmiProblem:
         settings.tol_gap_abs = settings.tol_gap_rel = settings.tol_feas = tol
         solver = clarabel.DefaultSolver(P, np.asarray(cost, dtype=float), A, b,
                                         [clarabel.PSDTriangleConeT(d) for d in self._cones], settings)
-        build = time.perf_counter() - start
-        sol = solver.solve()
-        return sol, build
+        return solver.solve()
 
 
 STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",

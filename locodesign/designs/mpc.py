@@ -22,7 +22,6 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import solve_discrete_are
 
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
