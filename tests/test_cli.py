@@ -83,7 +83,8 @@ def test_eig_json_follows_the_contract(capsys):
 def test_compare_writes_the_report(tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["compare", str(PROBLEMS / "paper.toml"), "--out", str(out)]) == 0
-    for name in ("results.json", "report.md", "report.html", "impulse.png", "bode.png", "root_locus.png"):
+    for name in ("results.json", "report.md", "report.html", "impulse.png", "bode.png", "root_locus.png",
+                 "each_design.png"):
         assert (out / name).stat().st_size > 0
     data = json.loads((out / "results.json").read_text())
     names = [d["name"] for d in data["designs"]]

@@ -60,6 +60,35 @@ def response_figure(evaluations, kind: str, path, title: str | None = None) -> P
     return _save(fig, path)
 
 
+def per_design_figure(evaluations, kind: str, path, title: str) -> Path:
+    """One row per design: its force F and its coupler deflection for one response kind."""
+    plt = _plt()
+    rows = [ev for ev in evaluations if ev.responses.get(kind) is not None]
+    limited = False
+    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False)
+    for (ax_f, ax_d), ev in zip(axes, rows):
+        r = ev.responses[kind]
+        F = r.F[:, 0] if r.F.ndim == 2 else r.F
+        ax_f.plot(r.t, F, drawstyle="steps-post" if ev.method == "mpc" else "default")
+        limit = getattr(getattr(ev.design, "controller", None), "F_max", None)
+        if limit is not None:
+            limited = True
+            for sign in (1, -1):
+                ax_f.axhline(sign * limit, color="r", lw=0.8, ls="--")
+        ax_d.plot(r.t, r.deflection)
+        ax_f.set_ylabel(f"{ev.name}\nF (N)", fontsize=8)
+        ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)
+        for ax in (ax_f, ax_d):
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+    axes[0, 0].set_title("force (limits dashed)" if limited else "force")
+    axes[0, 1].set_title("coupler deflection")
+    axes[-1, 0].set_xlabel("t (s)")
+    axes[-1, 1].set_xlabel("t (s)")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
 def bode_figure(evaluations, path, title: str = "Bode: force on the engine to v1") -> Path:
     """Magnitude (dB) and phase (deg) of the closed loop from an engine force to v1."""
     plt = _plt()

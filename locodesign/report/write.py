@@ -37,6 +37,9 @@ def write_compare(result, out: Path, extra_sections=(), extra_results=None, robu
             evaluations, "initial", out / "initial.png", "Response from [simulation] x0").name,
         "Step responses": figures.response_figure(
             evaluations, "step", out / "step.png", "Unit force step on the engine").name,
+        "Force and coupler deflection of each design, from [simulation] x0 (speed-task MPC: from rest)":
+            figures.per_design_figure(evaluations[1:], "initial", out / "each_design.png",
+                                      "Force and deflection of each design").name,
         "Bode (paper Figs. 3 and 6)": figures.bode_figure(evaluations, out / "bode.png").name,
         "Root locus (paper Fig. 4)": figures.root_locus_figure(evaluations, out / "root_locus.png").name,
         "Pole map": figures.pole_map_figure(evaluations, out / "poles.png").name,
