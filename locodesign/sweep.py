@@ -30,6 +30,7 @@ from .region import Region
 MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
 RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
 MEMORY_LIMIT_BYTES = 1 << 30            # refuse sweeps whose results alone would pass 1 GiB
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MODAL_CHUNK = 125_000                   # points per chunk of the vectorised modal sweep (~60 MB of work arrays)
 
 
@@ -411,6 +412,11 @@ class _Runner:
                 import multiprocessing
                 from concurrent.futures import ProcessPoolExecutor
 
+                # One BLAS thread per worker: N workers with N threads each fight over N cores
+                # (measured: 2 workers gave 1.1x the speed of one; with one thread each, 1.9x).
+                # Workers read these when they start; the variables are restored in close().
+                self._saved_env = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
+                os.environ.update({v: "1" for v in BLAS_THREAD_VARIABLES})
                 self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
             return ("pool", self.pool.submit(fn, *args))
         return ("value", fn(*args))
@@ -422,6 +428,11 @@ class _Runner:
     def close(self):
         if self.pool is not None:
             self.pool.shutdown()
+            for name, value in self._saved_env.items():
+                if value is None:
+                    os.environ.pop(name, None)
+                else:
+                    os.environ[name] = value
         if self.client is not None:
             self.client.close()
 
