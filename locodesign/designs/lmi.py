@@ -162,11 +162,8 @@ def _solve_region_direct(problem: LmiProblem, tol: float) -> LmiResult:
     K = scale * np.linalg.solve(Qv, Wv.T).T
     cost_value = float(scale * np.sqrt(max(t, 0.0) / Q_FLOOR)) if gain else None
 
-    class _Value:   # the re-check reads cost_var.value
-        value = t
-
     return LmiResult("ok", K, Qv, Wv, solver, cost_value,
-                     block_max_eig=_recheck_blocks(problem, Av, Bs, Qv, Wv, _Value, {}))
+                     block_max_eig=_recheck_blocks(problem, Av, Bs, Qv, Wv, None, {}))
 
 
 def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
