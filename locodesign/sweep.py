@@ -79,11 +79,11 @@ def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
     from .spectrum import CharPolyGrid, quartic_roots
 
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
-    tol = rigid_tolerance(plant.A)
-    out = [np.empty((len(mus), len(ks))) for _ in MODAL_METRICS]
     if plant.n_states != 4:
         M, Kk = np.meshgrid(mus, ks, indexing="ij")
         return modal_metrics_points(plant, K, M.ravel(), Kk.ravel(), region, grid_shape=(len(mus), len(ks)))
+    tol = rigid_tolerance(plant.A)
+    out = [np.empty((len(mus), len(ks))) for _ in MODAL_METRICS]
     poly = CharPolyGrid(plant, K, (mus.min(), mus.max()), (ks.min(), ks.max()))
     rows = max(1, MODAL_CHUNK // max(1, len(ks)))
 

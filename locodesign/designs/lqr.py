@@ -28,7 +28,6 @@ import numpy as np
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 from ..design import Certificate, Design, SolverInfo
-from ..errors import ProblemError
 from ..modal import modal_table, rigid_tolerance
 from ..plant import Plant
 from ..problem import weight_matrix
@@ -108,10 +107,7 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
 
 def lqr(plant: Plant, spec, box=None) -> Design:
     """LQR state feedback by the solver the spec names."""
-    try:
-        Q, R = lqr_weights(plant, spec)
-    except ProblemError as e:
-        raise ProblemError(e.message, key=e.key) from None
+    Q, R = lqr_weights(plant, spec)
     A, B = np.asarray(plant.A), np.asarray(plant.B)
     solve = {"riccati": _by_riccati, "cvxpy": _by_cvxpy, "casadi": _by_casadi}[spec.solver]
     try:
