@@ -27,6 +27,7 @@ import numpy as np
 from scipy.linalg import expm
 
 from .design import Design, readonly
+from .errors import DesignError
 from .frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
 from .modal import ModalTable, rigid_tolerance
 from .plant import Plant
@@ -74,10 +75,19 @@ class Evaluation:
     margins: Margins | None = None
     metrics: Mapping[str, float] = field(default_factory=dict)
     design: Design | None = None
+    message: str = ""
+    task: tuple = ()
+    timings: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def reason(self) -> str:
+        """Why the status is not ok, in words (empty when ok)."""
+        return self.message or (self.design.message if self.design is not None else "")
 
 
 def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float = 60.0,
-             band: float = 0.02, dt: float | None = None, detail: bool = True) -> Evaluation:
+             band: float = 0.02, dt: float | None = None, detail: bool = True, grade: float = 0.0,
+             box=None) -> Evaluation:
     """Evaluate a design on ``plant`` (default: the plant it was designed for).
 
     Parameters
@@ -95,6 +105,12 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         Sample time of the plotted responses (default: t_final/1500 or finer).
     detail : bool
         Also compute Bode data and the root locus (the report needs them; sweeps do not).
+    grade : float
+        A constant uphill grade (rise over run) in the closed-loop runs of MPC designs,
+        unknown to their models.
+    box : Box, optional
+        Where a speed task is also run at every vertex; status ``"missed"`` when v1 does
+        not reach v_ref at a vertex where the force limits can hold it.
 
     Returns
     -------
@@ -105,8 +121,14 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         return Evaluation(design.name, design.method, design.status, design.K, None, design=design)
     x0 = np.asarray(plant.B[:, 0] if x0 is None else x0, dtype=float)
     modal = design.modal_table(plant)
+    status, message, task, timings = design.status, "", (), {}
     if design.controller is not None:
-        responses, metrics = _simulated_responses(design, plant, x0, t_final, band)
+        responses, metrics, timings, (missed, limited), task = _simulated_responses(design, plant, x0, t_final,
+                                                                                    band, grade, box)
+        if missed:
+            status, message = "missed", "speed task missed: " + "; ".join(missed)
+        if limited:   # no controller within the limits could have: said, but not held against the design
+            message = "; ".join(filter(None, [message, "the limits cannot do the speed task " + "; ".join(limited)]))
     else:
         responses, metrics = _linear_responses(design, plant, x0, t_final, band, dt, modal)
     metrics.update(spectral_abscissa=modal.spectral_abscissa, min_damping=modal.min_damping,
@@ -119,8 +141,8 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     if detail:
         freq = _frequency_data(design, plant) if design.dt is None else None
         locus = root_locus(plant.A, plant.B[:, :1], plant.C)
-    return Evaluation(design.name, design.method, design.status, design.K, modal, responses, freq, locus, margins,
-                      metrics, design)
+    return Evaluation(design.name, design.method, status, design.K, modal, responses, freq, locus, margins,
+                      metrics, design, message, tuple(task), timings)
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:
@@ -192,13 +214,17 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     return responses, metrics
 
 
-def _simulated_responses(design, plant, x0, t_final, band):
+def _simulated_responses(design, plant, x0, t_final, band, grade, box):
     """Responses of a controller that is not a fixed gain (MPC), by closed-loop simulation.
 
     Regulation: the impulse starts at ``B`` (v1 = 1/M1), the step from rest with a
     unit force on the engine, "initial" at ``x0``.  Speed task: the impulse and the
-    step start at the cruise, "initial" is the task itself (from rest to v_ref).
+    step start at the cruise, "initial" is the task itself (from rest to v_ref),
+    which is also run at every vertex of ``box``.  Every run climbs ``grade``.
     Metrics come from the impulse (regulation) or from the task run (speed).
+
+    Returns ``(responses, metrics, timings, (missed, limited), task results)``: where the
+    speed task was missed although the limits allow it, and where the limits do not.
     """
     policy = design.controller
     B0 = plant.B[:, 0]
@@ -207,28 +233,167 @@ def _simulated_responses(design, plant, x0, t_final, band):
     responses, runs = {}, {}
     for name, start, disturbance in (("impulse", base + B0, 0.0), ("step", base, 1.0),
                                      ("initial", policy.task_start(x0), 0.0)):
-        run = policy.simulate(plant, start, t_final, disturbance=disturbance)
+        run = policy.simulate(plant, start, t_final, disturbance=disturbance, grade=grade)
         if not run.ok:
-            raise RuntimeError(f"{name} run: {run.message}")
+            raise DesignError(f"{name} run: {run.message}")
         runs[name] = run
         responses[name] = _response(plant, None, run.t, run.x, run.F)
     if policy.v_ref is None:
         r, v_final, d_final = responses["impulse"], 0.0, 0.0
     else:
-        r, v_final, d_final = responses["initial"], policy.v_ref, float(policy.cruise_state[0] - policy.cruise_state[2])
+        r, v_final = responses["initial"], policy.v_ref
+        d_final = float(r.deflection[-1])   # the cruise deflection the plant settles to (grade included)
     metrics = {
         "settling_time_v1": settling_time(r.t, r.v1, v_final, band),
         "settling_time_deflection": settling_time(r.t, r.deflection, d_final, band),
         "peak_deflection": float(np.abs(r.deflection).max()),
-        "peak_force": float(np.abs(r.F).max()),
+        "peak_force": float(np.nanmax(np.abs(r.F))),
         # F is held between samples, so the integral of F^2 is a plain sum.
         "control_energy": float(np.sum(r.F[:-1] ** 2) * (r.t[1] - r.t[0])),
         "metric_horizon_s": float(r.t[-1]),
-        "max_force_violation": max(run.force_violation for run in runs.values()),
-        "max_constraint_violation": max(run.max_violation for run in runs.values()),
-        "median_solve_time_s": float(np.median(np.concatenate([run.solve_time for run in runs.values()]))),
+        "recovered_steps": float(sum(run.recovered_steps for run in runs.values())),
+        "fallback_steps": float(sum(run.fallback_steps for run in runs.values())),
     }
-    return responses, metrics
+    missed, limited = [], []
+    task_details = []
+    if policy.v_ref is not None:
+        task_details.append(speed_task_result(policy, plant, runs["initial"], band, grade))
+        for mu, k in (box.vertices() if box is not None else []):
+            corner = plant.with_parameters(mu=mu, k=k)
+            run = policy.simulate(corner, policy.task_start(x0), t_final, grade=grade)
+            if not run.ok:
+                raise DesignError(f"speed task at (mu, k) = ({mu:g}, {k:g}): {run.message}")
+            runs[f"vertex {mu:g}, {k:g}"] = run
+            task_details.append(speed_task_result(policy, corner, run, band, grade))
+        task = task_details[0]
+        metrics.update(final_speed_error=task.final_error, time_to_band=task.time_to_band, task_met=float(task.met))
+        if len(task_details) > 1:
+            metrics["task_met_at_vertices"] = float(sum(v.met for v in task_details[1:]))
+            metrics["task_feasible_at_vertices"] = float(sum(v.feasible for v in task_details[1:]))
+        for result in task_details:
+            if not result.met:
+                (missed if result.feasible else limited).append(result.describe())
+    metrics["max_force_violation"] = max(run.force_violation for run in runs.values())
+    metrics["max_constraint_violation"] = max(run.max_violation for run in runs.values())
+    times = np.concatenate([run.solve_time for run in runs.values()])
+    timings = {"median_step_s": float(np.median(times)), "max_step_s": float(times.max())}
+    return responses, metrics, timings, (missed, limited), task_details
+
+
+@dataclass(frozen=True)
+class SpeedTaskResult:
+    """How the speed task went on one plant: v1 settled within the band around v_ref, and if not, why.
+
+    ``feasible`` says whether any controller that keeps the limits could do it
+    (:func:`speed_task_bound`); ``limit_reason`` says which limit stops it where not.
+    """
+
+    mu: float
+    k: float
+    v_ref: float
+    final_speed: float
+    time_to_band: float
+    met: bool
+    feasible: bool
+    limit_reason: str = ""
+    best_speed: float = float("nan")
+
+    @property
+    def final_error(self) -> float:
+        return self.final_speed - self.v_ref
+
+    def describe(self) -> str:
+        where = f"at (mu, k) = ({self.mu:g}, {self.k:g})"
+        if self.met:
+            return f"{where} v1 reached v_ref = {self.v_ref:g} m/s in {self.time_to_band:.4g} s"
+        if not self.feasible:
+            return f"{where} {self.limit_reason}; v1 reached {self.final_speed:.4g} m/s"
+        return (f"{where} v1 missed v_ref = {self.v_ref:g} m/s: {self.final_speed:.4g} m/s at the end of the run, "
+                "not settled within the band")
+
+    def as_dict(self) -> dict:
+        return {"mu": self.mu, "k": self.k, "met": self.met, "feasible": self.feasible,
+                "final_speed": self.final_speed, "time_to_band": self.time_to_band, "best_speed": self.best_speed,
+                "text": self.describe()}
+
+
+def _time_to_speed(pull: float, mass: float, mu_g: float, grade_force: float, v_target: float) -> float:
+    """Fastest time from rest to ``v_target`` of a block of ``mass`` pulled by at most ``pull`` N against
+    ``mu_g mass v + grade_force``: ``v' <= a - b v``; inf where ``v_target`` cannot be held."""
+    a, b = (pull - grade_force) / mass, mu_g
+    if not a - b * v_target > 0:
+        return float("inf")
+    return v_target / a if b == 0 else float(np.log(a / (a - b * v_target)) / b)
+
+
+def _holdable_speed(pull: float, mass: float, mu: float, g: float, grade: float) -> float:
+    """The highest speed at which ``pull`` N balances the resistance ``M g (mu v + grade)`` of ``mass``."""
+    return float("inf") if mu == 0 else (pull / (g * mass) - grade) / mu
+
+
+def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: float,
+                     deflection_max: float | None) -> tuple[float, float, str]:
+    """The shortest time in which any controller within the limits can bring the train from rest
+    into the band around ``v_ref``, the highest speed the limits can hold, and which limit sets them.
+
+    Two bounds, each exact for its block: the whole train pulled by the summed traction
+    ``sum F_max``; and, with a deflection limit, the units behind each coupler j, which only
+    coupler j can pull, with at most ``k_j deflection_max`` (coupler damping neglected).
+    Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
+
+    Returns
+    -------
+    time : float
+        s; ``inf`` where the limits cannot hold the band's lower edge at all.
+    best_speed : float
+        m/s, the highest speed every block can be held at.
+    reason : str
+        The limit that sets ``time``, with its numbers.
+    """
+    v_target = (1.0 - band) * v_ref
+    masses = np.asarray(plant.masses)
+    mu_g = plant.mu * plant.g
+    total = float(masses.sum())
+    need = plant.g * total * (plant.mu * v_ref + grade)
+    pull = float(np.sum(F_max))
+    time = _time_to_speed(pull, total, mu_g, plant.g * total * grade, v_target)
+    best = _holdable_speed(pull, total, plant.mu, plant.g, grade)
+    reason = (f"the force limit cannot hold v_ref = {v_ref:g} m/s: the resistance there is {need:.4g} N, the "
+              f"limit {pull:.4g} N" if need > pull else
+              f"the force limit ({pull:.4g} N) needs {time:.4g} s to bring the train into the band")
+    if deflection_max is not None:
+        for j, k in enumerate(plant.stiffness):
+            behind = float(masses[j + 1:].sum())
+            t_j = _time_to_speed(k * deflection_max, behind, mu_g, plant.g * behind * grade, v_target)
+            best = min(best, _holdable_speed(k * deflection_max, behind, plant.mu, plant.g, grade))
+            if t_j > time:
+                hold = plant.g * behind * (plant.mu * v_ref + grade)
+                time = t_j
+                reason = (f"coupler {j + 1} (k = {k:g} N/m, deflection_max = {deflection_max:g} m) pulls at most "
+                          f"{k * deflection_max:.4g} N, " + (
+                              f"less than the {hold:.4g} N that hold the units behind it at v_ref"
+                              if not np.isfinite(t_j) else
+                              f"which brings the units behind it into the band in no less than {t_j:.4g} s"))
+    return time, best, reason
+
+
+def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> SpeedTaskResult:
+    """Judge a speed-task run: v1 settled within ``band`` of v_ref by the end (settling time finite),
+    and whether any controller within the limits could have done it in the run's time."""
+    v_ref = policy.v_ref
+    v1 = run.x[:, 1]
+    t_band = settling_time(run.t, v1, v_ref, band)
+    fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade,
+                                             policy.settings.deflection_max)
+    feasible = fastest < run.t[-1]
+    if feasible:
+        reason = ""
+    elif np.isfinite(fastest):
+        reason += f", longer than the run ({run.t[-1]:g} s)"
+    else:
+        reason += f"; the limits hold at most {best:.4g} m/s"
+    return SpeedTaskResult(float(plant.mu), float(plant.k), float(v_ref), float(v1[-1]), float(t_band),
+                           bool(np.isfinite(t_band)), bool(feasible), reason, float(best))
 
 
 def _frequency_data(design, plant):

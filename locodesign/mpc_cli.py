@@ -42,39 +42,59 @@ def run_mpc_command(args, problem, console) -> int:
     policy = design.controller
     plant = problem.plant.with_parameters(mu=args.mu, k=args.k)
     x0 = policy.task_start(problem.x0)
-    t_final = problem.simulation.t_final
+    sim = problem.simulation
     with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
                   TimeRemainingColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(f"closed loop {spec.name}", total=int(round(t_final / spec.dt)) + 1)
-        run = policy.simulate(plant, x0, t_final, progress=lambda k, n: bar.update(task, completed=k))
+        task = bar.add_task(f"closed loop {spec.name}", total=int(round(sim.t_final / spec.dt)) + 1)
+        run = policy.simulate(plant, x0, sim.t_final, grade=sim.grade,
+                              progress=lambda k, n: bar.update(task, completed=k))
 
-    table = Table(title=f"{spec.name}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, "
-                        f"|F| <= {spec.F_max} N, plant mu = {plant.mu:g}, k = {plant.k:g}", title_justify="left")
+    limits = ", ".join(f"{lo:g} <= F{i + 1} <= {hi:g} N" if plant.n_inputs > 1 else f"{lo:g} <= F <= {hi:g} N"
+                       for i, (lo, hi) in enumerate(zip(policy.F_min, policy.F_max)))
+    table = Table(title=f"{spec.name}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, {limits}, "
+                        f"plant mu = {plant.mu:g}, k = {plant.k:g}" + (f", grade {sim.grade:g}" if sim.grade else ""),
+                  title_justify="left")
     table.add_column("quantity")
     table.add_column("value", justify="right")
-    times = run.solve_time * 1e3
-    rows = [("steps", f"{len(run.status)}"), ("max |F| (N)", f"{np.abs(run.F).max():.6g}"),
-            ("force limit exceeded by (N)", f"{run.force_violation:.3g}"),
+    applied = run.applied
+    times = run.solve_time[applied] * 1e3
+    rows = [("steps", f"{len(run.status)}"),
+            ("max |F| (N)", f"{np.abs(run.F[applied]).max():.6g}" if applied.any() else "-"),
+            ("force limit exceeded by (N)", "none" if run.force_violation == 0 else f"{run.force_violation:.3g}"),
             ("max constraint violation (scaled)", f"{run.max_violation:.3g}"),
-            ("solve time median / max (ms)", f"{np.median(times):.4g} / {times.max():.4g}"),
-            ("iterations median", f"{np.median(run.iterations):g}")]
+            ("steps recovered by a second solver", f"{run.recovered_steps}"),
+            ("steps on the shifted plan", f"{run.fallback_steps}")]
+    if len(times):
+        rows.append(("solve time median / max (ms)", f"{np.median(times):.4g} / {times.max():.4g}"))
+    if spec.backend != "clipped-lqr" and len(times):
+        rows.append(("solver iterations median", f"{np.median(run.iterations[applied]):g}"))
     if run.deflection is not None:
         rows.append(("peak coupler deflection (m)", f"{np.abs(run.deflection).max():.4g}"))
     rows.append(("final v1 (m/s)", f"{run.x[-1, 1]:.4g}"))
     for name, value in rows:
         table.add_row(name, value)
     console.print(table)
+    task_missed = False
+    if policy.v_ref is not None and run.ok:
+        from .evaluate import speed_task_result
+
+        result = speed_task_result(policy, plant, run, sim.settling_band, sim.grade)
+        task_missed = not result.met
+        console.print(("task met: " if result.met else "[bold red]task missed[/]: ") + result.describe())
     if not run.ok:
         console.print(f"[bold red]stopped[/]: {run.message}")
 
     if args.json_file:
-        data = {"design": spec.name, "backend": spec.backend, "t": run.t, "x": run.x, "F": run.F[:, 0],
-                "status": list(run.status), "iterations": run.iterations, "solve_time": run.solve_time,
-                "max_violation": run.force_violation, "max_constraint_violation_scaled": run.max_violation,
-                "failed_step": run.failed_step, "message": run.message,
-                "plant": {"mu": plant.mu, "k": plant.k}}
+        F = run.F[:, 0] if plant.n_inputs == 1 else run.F
+        data = {"design": spec.name, "backend": spec.backend, "t": run.t, "x": run.x, "F": F,
+                "status": list(run.status), "source": list(run.source), "iterations": run.iterations,
+                "solve_time": run.solve_time, "max_violation": run.force_violation,
+                "max_constraint_violation_scaled": run.max_violation, "recovered_steps": run.recovered_steps,
+                "fallback_steps": run.fallback_steps, "failed_step": run.failed_step, "message": run.message,
+                "F_min": policy.F_min, "F_max": policy.F_max,
+                "plant": {"mu": plant.mu, "k": plant.k, "grade": sim.grade}}
         tmp = Path(str(args.json_file) + ".tmp")
         tmp.write_text(json.dumps(jsonable(data), allow_nan=False) + "\n")
         tmp.replace(args.json_file)
         console.print(f"wrote {args.json_file}")
-    return 0 if run.ok else 1
+    return 0 if run.ok and not task_missed else 1

@@ -24,6 +24,7 @@ from .uncertainty import Box, Interval
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+NonPositive = Annotated[float, Field(le=0)]
 Matrix = Union[float, list[float], list[list[float]]]
 
 
@@ -85,6 +86,7 @@ class SimulationSpec(_Spec):
     x0: list[float] | None = None
     dt: Positive | None = None
     settling_band: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    grade: Annotated[float, Field(ge=-0.1, le=0.1)] = 0.0
 
 
 class AxisSpec(_Spec):
@@ -191,11 +193,12 @@ class HinfSpec(_PerformanceSpec):
 
 class MpcSpec(_DesignBase):
     method: Literal["mpc"]
-    backend: Literal["casadi", "cvxpy", "clipped-lqr"] = "casadi"
+    backend: Literal["casadi", "daqp", "cvxpy", "clipped-lqr"] = "casadi"
     dt: Positive = 0.1
     horizon: Annotated[int, Field(ge=1, le=2000)] = 50
-    F_max: Positive
-    dF_max: Positive | None = None
+    F_max: Positive | list[Positive]
+    F_min: NonPositive | list[NonPositive] | None = None
+    dF_max: Positive | list[Positive] | None = None
     deflection_max: Positive | None = None
     deflection_penalty: Positive = 1e4
     deflection_soft: bool = True
@@ -203,7 +206,9 @@ class MpcSpec(_DesignBase):
     R: Matrix = 1.0
     v_ref: float | None = None
     velocity_weight: NonNegative = 10.0
-    deflection_weight: NonNegative = 100.0
+    deflection_weight: NonNegative = 10.0
+    offset_free: bool = True
+    observer_time_constant: Positive = 1.0
     robust: bool = False
     scenarios: Literal["grid", "vertices"] = "grid"
     branch_block: Annotated[int, Field(ge=1, le=100)] = 5
@@ -315,12 +320,9 @@ def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
                 continue
             if hasattr(d, key) and getattr(d, key) is not None:
                 weight_matrix(getattr(d, key), n if key == "Q" else m, f"{where}.{key}", positive=key == "R")
-        if d.method == "mpc" and d.robust and d.backend != "casadi":
-            raise ProblemError('robust (multi-stage) MPC is built in CasADi: use backend = "casadi"',
-                               key=f"{where}.backend")
-        if d.method == "mpc" and d.v_ref is not None and d.Q is not None:
-            raise ProblemError("with v_ref the cost is set by velocity_weight and deflection_weight, not Q",
-                               key=f"{where}.Q")
+        if d.method == "mpc" and d.robust and d.backend == "clipped-lqr":
+            raise ProblemError("clipped LQR has no scenarios: robust = true needs a QP backend (daqp, casadi, "
+                               "cvxpy)", key=f"{where}.robust")
         if getattr(d, "robust", False) and spec.uncertainty is None and d.method != "robust-place":
             raise ProblemError("robust = true needs an [uncertainty] box", key=f"{where}.robust")
         if d.method == "robust-place" and spec.uncertainty is None:
@@ -338,12 +340,36 @@ def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
                     plant.output_matrix(out)
                 except ProblemError as e:
                     raise ProblemError(e.message, key=f"{where}.output_weights.{out}") from None
-        if d.method == "mpc" and d.v_ref is not None:
-            # Holding v_ref against friction takes mu g sum(M) v_ref newtons in steady state.
-            force = plant.mu * plant.g * sum(plant.masses) * abs(d.v_ref)
-            if force > d.F_max * plant.n_inputs:
-                raise ProblemError(f"F_max = {d.F_max} N cannot hold v_ref = {d.v_ref} m/s against friction, "
-                                   f"which needs {force:.4g} N", key=f"{where}.F_max")
+        if d.method == "mpc":
+            _check_force_limits(d, plant, spec.simulation.grade, where)
+
+
+def _check_force_limits(d, plant: Plant, grade: float, where: str) -> None:
+    """Limits per powered unit, and a speed the limits can hold on the nominal plant."""
+    m = plant.n_inputs
+    F_max = per_unit(d.F_max, m, f"{where}.F_max")
+    F_min = -F_max if d.F_min is None else per_unit(d.F_min, m, f"{where}.F_min")
+    if d.dF_max is not None:
+        per_unit(d.dF_max, m, f"{where}.dF_max")
+    if np.any(F_min >= F_max):
+        raise ProblemError(f"must be below F_max on every powered unit, got {F_min.tolist()} vs F_max "
+                           f"{F_max.tolist()}", key=f"{where}.F_min")
+    if d.v_ref is None:
+        return
+    # Holding v_ref takes the rolling resistance mu g sum(M) v_ref plus the grade's g sum(M) grade.
+    need = plant.g * sum(plant.masses) * (plant.mu * d.v_ref + grade)
+    if not F_min.sum() <= need <= F_max.sum():
+        limit = F_max.sum() if need > 0 else F_min.sum()
+        raise ProblemError(f"the force limits ({limit:.4g} N in all) cannot hold v_ref = {d.v_ref} m/s: the "
+                           f"resistance there is {need:.4g} N" + (f" with the grade {grade:g}" if grade else ""),
+                           key=f"{where}.F_max" if need > 0 else f"{where}.F_min")
+    from .mpc.qp import traction_split
+
+    share = traction_split(weight_matrix(d.R, m, f"{where}.R", positive=True)) * need
+    if np.any(share > F_max) or np.any(share < F_min):
+        raise ProblemError(f"the steady traction at v_ref = {d.v_ref} m/s, shared by R, is "
+                           f"{[round(float(f), 4) for f in share]} N, outside the limits of a powered unit "
+                           "(R sets how the units share it)", key=f"{where}.R")
 
 
 def weight_matrix(value, size: int, key: str, positive: bool) -> np.ndarray:
@@ -368,6 +394,16 @@ def weight_matrix(value, size: int, key: str, positive: bool) -> np.ndarray:
     if not positive and eig_min < -1e-12 * max(1.0, np.abs(W).max()):
         raise ProblemError(f"must be positive semidefinite (smallest eigenvalue {eig_min:.3g})", key=key)
     return W
+
+
+def per_unit(value, n_inputs: int, key: str) -> np.ndarray:
+    """A limit given as one number or one per powered unit -> an array of ``n_inputs``."""
+    v = np.atleast_1d(np.asarray(value, dtype=float))
+    if v.shape == (1,):
+        return np.full(n_inputs, float(v[0]))
+    if v.shape != (n_inputs,):
+        raise ProblemError(f"has {v.size} entries, expected 1 or {n_inputs} (one per powered unit)", key=key)
+    return v
 
 
 def parse_poles(values, n_states: int, n_inputs: int, key: str = "poles") -> np.ndarray:

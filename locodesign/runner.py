@@ -65,7 +65,8 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
     """
     designs = design_all(problem, names, (lambda n: on_design(f"designing {n}")) if on_design else None)
     sim = problem.simulation
-    kwargs = dict(x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, dt=sim.dt)
+    kwargs = dict(x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, dt=sim.dt, grade=sim.grade,
+                  box=problem.box)
     ol = open_loop(problem.plant)
     if detail:
         from .evaluate import evaluate
@@ -76,7 +77,7 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
                 on_design(f"evaluating {d.name}" + (" (closed-loop runs)" if d.controller is not None else ""))
             evaluations.append(_safe_evaluate(d, kwargs))
         evaluations = tuple(evaluations)
-        return RunResult(problem, evaluate(ol, **kwargs), evaluations)
+        return RunResult(problem, evaluate(ol, **dict(kwargs, box=None)), evaluations)
     light = lambda d: Evaluation(d.name, d.method, d.status, d.K, d.modal_table(), design=d)
     return RunResult(problem, light(ol), tuple(light(d) for d in designs))
 

@@ -44,6 +44,22 @@ class SweepResult:
     samples: np.ndarray | None = None
     sample_metrics: dict = field(default_factory=dict)
     status: dict = field(default_factory=dict)
+    failures: dict = field(default_factory=dict)
+    points: int = 0
+
+    def task_missed(self, name: str) -> int:
+        """Points (grid and sample) where a speed task was missed although the limits allow it."""
+        count = 0
+        for metrics in (self.designs.get(name, {}), self.sample_metrics.get(name, {})):
+            if "task_met" in metrics:
+                met, feasible = np.asarray(metrics["task_met"]), np.asarray(metrics["task_feasible"])
+                count += int(np.sum((met == 0) & (feasible == 1)))
+        return count
+
+    @property
+    def all_ok(self) -> bool:
+        """Every design evaluated at every point, and every feasible speed task met."""
+        return all(s == "ok" for s in self.status.values()) and not any(self.task_missed(n) for n in self.designs)
 
     def worst(self, name: str) -> dict:
         """Per metric, the worst value on the grid and where: largest spectral abscissa,
@@ -220,12 +236,17 @@ def _design_in_process(path: str, name: str):
 
 
 def evaluate_chunk(path: str, name: str, mus, ks, responses: bool = True) -> dict:
-    """Metrics of design ``name`` of the problem at ``path`` at the points (mus[i], ks[i])."""
+    """Metrics of design ``name`` of the problem at ``path`` at the points (mus[i], ks[i]).
+
+    Returns ``{"metrics": {metric: array}, "failures": [(i, reason), ...]}``: a point
+    whose evaluation fails is NaN in every metric and listed with its reason.
+    """
     problem, spec, design = _design_in_process(path, name)
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
     region = _region_of(spec)
     if design.status != "ok":
-        return {m: np.full(len(mus), np.nan) for m in MODAL_METRICS + RESPONSE_METRICS}
+        return {"metrics": {m: np.full(len(mus), np.nan) for m in MODAL_METRICS + RESPONSE_METRICS},
+                "failures": [(i, f"design {design.status}: {design.message}") for i in range(len(mus))]}
     if design.controller is not None:
         return _mpc_chunk(problem, design, mus, ks, region)
     K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
@@ -233,25 +254,35 @@ def evaluate_chunk(path: str, name: str, mus, ks, responses: bool = True) -> dic
     if responses:
         out.update(response_metrics_points(problem.plant, K, mus, ks, problem.simulation.settling_band,
                                            problem.simulation.t_final))
-    return out
+    return {"metrics": out, "failures": []}
+
+
+MPC_METRICS = RESPONSE_METRICS + ("max_force_violation", "recovered_steps", "fallback_steps")
+SPEED_METRICS = ("task_met", "task_feasible", "final_speed_error", "time_to_band")
 
 
 def _mpc_chunk(problem, design, mus, ks, region):
     from .evaluate import evaluate
 
     out = modal_metrics_points(problem.plant, design.K, mus, ks, region, dt=design.dt)
-    extra = {m: np.full(len(mus), np.nan) for m in RESPONSE_METRICS + ("max_force_violation",)}
+    names = MPC_METRICS + (SPEED_METRICS if design.controller.v_ref is not None else ())
+    extra = {m: np.full(len(mus), np.nan) for m in names}
+    failures = []
     sim = problem.simulation
     for i, (m, k) in enumerate(zip(mus, ks)):
         plant = problem.plant.with_parameters(mu=m, k=k)
         try:
-            ev = evaluate(design, plant, x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, detail=False)
-        except Exception:   # noqa: BLE001 - a failed run is that point's result, not the sweep's end
+            ev = evaluate(design, plant, x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, detail=False,
+                          grade=sim.grade)
+        except Exception as e:   # noqa: BLE001 - a failed run is that point's result, not the sweep's end
+            failures.append((i, f"{type(e).__name__}: {e}"))
             continue
         for metric in extra:
             extra[metric][i] = ev.metrics.get(metric, np.nan)
+        if ev.task:
+            extra["task_feasible"][i] = float(ev.task[0].feasible)
     out.update(extra)
-    return out
+    return {"metrics": out, "failures": failures}
 
 
 def _region_of(spec) -> Region | None:
@@ -336,14 +367,21 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
             if span is None:
                 results[name]["grid"] = value
             else:
-                results[name].setdefault("chunks", []).append((span, value))
+                results[name].setdefault("chunks", []).append((span, value["metrics"]))
+                results[name].setdefault("failures", []).extend(
+                    {"mu": float(points[span[0] + i, 0]), "k": float(points[span[0] + i, 1]), "reason": reason}
+                    for i, reason in value["failures"])
             if progress:
                 progress(done, len(futures))
     finally:
         runner.close()
     n_grid = len(mus) * len(ks)
+    failures = {}
     for spec in specs:
         r = results[spec.name]
+        failures[spec.name] = r.get("failures", [])
+        if status[spec.name] == "ok" and failures[spec.name]:
+            status[spec.name] = "failed" if len(failures[spec.name]) == len(points) else "partial"
         if "grid" in r:
             grid, samp = r["grid"]
         else:
@@ -353,7 +391,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         designs[spec.name] = grid
         if samples is not None:
             sample_metrics[spec.name] = samp
-    return SweepResult(mus, ks, designs, samples, sample_metrics, status)
+    return SweepResult(mus, ks, designs, samples, sample_metrics, status, failures, len(points))
 
 
 def _vectorised(path, name, mus, ks, samples, responses):
@@ -368,7 +406,7 @@ def _vectorised(path, name, mus, ks, samples, responses):
         grid.update({m: v.reshape(len(mus), len(ks)) for m, v in resp.items()})
     samp = {}
     if samples is not None:
-        samp = evaluate_chunk(path, name, samples[:, 0], samples[:, 1], responses)
+        samp = evaluate_chunk(path, name, samples[:, 0], samples[:, 1], responses)["metrics"]
     return grid, samp
 
 

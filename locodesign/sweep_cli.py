@@ -18,7 +18,10 @@ LABELS = {"spectral_abscissa": "max Re s (1/s), rigid modes excluded", "min_damp
 def sweep_dict(result, problem) -> dict:
     out = {"mu": result.mu, "k": result.k, "designs": {}}
     for name, metrics in result.designs.items():
-        out["designs"][name] = dict(metrics, status=result.status.get(name), worst=result.worst(name))
+        out["designs"][name] = dict(metrics, status=result.status.get(name), worst=result.worst(name),
+                                    failed_points=len(result.failures.get(name, [])),
+                                    failures=result.failures.get(name, [])[:20],
+                                    task_missed_points=result.task_missed(name))
     if result.samples is not None:
         out["samples"] = {"points": result.samples, "designs": result.sample_metrics}
     if problem.box is not None:
@@ -85,5 +88,12 @@ def run_sweep_command(args, problem, console) -> int:
         table.add_row(name, get("spectral_abscissa"), where, get("min_damping"), inside, get("peak_deflection"),
                       get("peak_force"))
     console.print(table)
+    for name in result.designs:
+        failed, missed = result.failures.get(name, []), result.task_missed(name)
+        if result.status.get(name) != "ok" or missed:
+            first = f"; first: ({failed[0]['mu']:.4g}, {failed[0]['k']:.4g}): {failed[0]['reason']}" if failed else ""
+            console.print(f"[bold red]{name}[/]: {result.status.get(name)}: {len(failed)} of {result.points} points "
+                          f"failed{first}" + (f"; speed task missed at {missed} points where the limits allow it"
+                                               if missed else ""))
     console.print(f"wrote {len(written)} files to {args.out}")
-    return 0 if all(s == "ok" for s in result.status.values()) else 1
+    return 0 if result.all_ok else 1

@@ -1,9 +1,20 @@
-"""Solvers of the condensed QP: CasADi + DAQP (fast) and CVXPY + Clarabel (the reference).
+"""Solvers of the condensed QP: DAQP's own workspace, CasADi ``conic`` + DAQP, CVXPY, Clarabel.
 
-Both take the state and the previous force and return the first move in
-newtons.  Neither is trusted: every solution is checked for finiteness and
-for bound / constraint violation before it is used, and a failed check is
-reported as the step's status instead of a force.
+Each solver takes the step's data (``theta`` and the ``g``, ``lba``, ``uba`` it
+gives) and returns an :class:`Attempt`: the raw decision vector and the
+solver's own words.  None of them is trusted: :func:`check` tests every
+attempt for finiteness and for bound and constraint violation before a move
+is used (see :mod:`locodesign.mpc.controller`, which also recovers when an
+attempt fails).
+
+- ``daqp``: a DAQP workspace set up once (H and A never change), updated with
+  ``g`` and the bounds each step and warm-started from the last active set;
+- ``casadi``: CasADi's ``conic`` with the DAQP plugin, which sets the problem up
+  afresh on every call (so it is always a cold start);
+- ``cvxpy``: the same QP with ``theta`` as a ``cp.Parameter`` (DPP: compiled once),
+  solved by DAQP through CVXPY;
+- ``clarabel``: Clarabel's interior-point method on the same data, set up once
+  and updated in place: the second solver of every backend.
 """
 
 from __future__ import annotations
@@ -16,188 +27,268 @@ import numpy as np
 
 from .qp import CondensedQP
 
-BOUND_TOL = 1e-8       # force bounds, scaled (1 = F_max): 2e-7 N at F_max = 20 N (DAQP: ~1e-9)
+BOUND_TOL = 1e-8       # force bounds, scaled (1 = the force scale): 2e-7 N at 20 N (DAQP: ~1e-9)
 ROW_TOL = 1e-6         # rate rows (N) and deflection rows (m), in their own units: the 1e-6 contract
+DAQP_INFINITY = 1e30   # DAQP's own "no bound"
+
+# DAQP's exit flags (daqp/include/constants.h).
+DAQP_EXIT = {1: "optimal", 2: "soft optimal", 3: "no freedom", 4: "optimal, inexact", -1: "infeasible", -2: "cycling", -3: "unbounded",
+             -4: "iteration limit", -5: "nonconvex", -6: "overdetermined initial active set"}
+DAQP_SETTINGS = {"primal_tol": 1e-10, "zero_tol": 1e-14, "cycle_tol": 50, "iter_limit": 5000}   # fewer cycling exits
 
 
-@dataclass
-class StepResult:
-    """One solve: the move (N), the solver's word, iterations, time (s) and the checked violation."""
+@dataclass(frozen=True)
+class Attempt:
+    """One solver's answer: the decision vector (None when there is none) and its words."""
+
+    w: np.ndarray | None
+    words: str
+    solver_ok: bool
+    iterations: int
+    seconds: float
+    infeasible: bool = False     # the solver says no admissible move exists
+
+
+@dataclass(frozen=True)
+class Checked:
+    """An attempt after the independent check: the move (N) or why it was refused."""
 
     F: np.ndarray | None
-    status: str
-    iterations: int
-    solve_time: float
+    w: np.ndarray | None
+    words: str
     violation: float
-    ok: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.F is not None
 
 
-# DAQP's exit flags (daqp/include/constants.h), which CasADi passes on as bare numbers.
-DAQP_EXIT = {"1": "optimal", "2": "soft optimal", "-1": "infeasible", "-2": "cycling", "-3": "unbounded",
-             "-4": "iteration limit", "-5": "nonconvex", "-6": "overdetermined initial active set"}
+def check(qp: CondensedQP, attempt: Attempt, theta) -> Checked:
+    """Never trust the flag: finite, within bounds and constraints, or it is refused."""
+    w = attempt.w
+    if w is None or len(w) != qp.H.shape[0]:
+        return Checked(None, None, f"{attempt.words}: no solution", float("inf"))
+    if not np.all(np.isfinite(w)):
+        return Checked(None, None, f"{attempt.words}: NaN in the solution", float("inf"))
+    bound, row = qp.violations(w, theta)
+    violation = max(bound, row)
+    if not attempt.solver_ok:
+        return Checked(None, None, attempt.words, violation)
+    if bound > BOUND_TOL or row > ROW_TOL:
+        return Checked(None, None, f"{attempt.words}, but it violates a bound by {bound:.2g} (scaled) or a "
+                                   f"constraint by {row:.2g}", violation)
+    # Within BOUND_TOL of the bounds: clip the roundoff so that an applied move is never above its limit.
+    m = qp.n_inputs
+    F = np.clip(qp.first_move(w), qp.scale * qp.lbx[:m], qp.scale * qp.ubx[:m])
+    return Checked(F, w, attempt.words, violation)
 
 
-class CasadiController:
-    """``conic`` with the DAQP plugin, built once; one compiled call per step.
+def _daqp_bounds(qp: CondensedQP, lba, uba):
+    upper = np.concatenate([qp.ubx, uba])
+    lower = np.concatenate([qp.lbx, lba])
+    return np.minimum(upper, DAQP_INFINITY), np.maximum(lower, -DAQP_INFINITY)
 
-    H and A are constant, converted to CasADi matrices once; per step only
-    ``g``, ``lba``, ``uba`` (affine in the state, computed in numpy) change.
-    Warm start: the previous step's multipliers select DAQP's initial active set.
+
+class DaqpSolver:
+    """DAQP's workspace (``daqp.Model``): H and A set up once, g and the bounds updated per step.
+
+    ``warm = True`` keeps the workspace, so each solve starts from the last active
+    set; ``warm = False`` sets up afresh every time (the cold retry).
     """
 
-    name = "casadi"
+    def __init__(self, qp: CondensedQP, warm: bool = True):
+        from ctypes import c_int
 
-    def __init__(self, qp: CondensedQP, warm_start: bool = True):
+        self.qp = qp
+        self.warm = warm
+        self.label = "daqp" if warm else "daqp (cold)"
+        self._H = np.ascontiguousarray(qp.H)
+        self._A = np.ascontiguousarray(qp.A)
+        self._sense = np.zeros(len(qp.lbx) + len(qp.lba0), dtype=c_int)
+        self._model = None
+
+    def reset(self) -> None:
+        self._model = None
+
+    def solve(self, theta, g, lba, uba) -> Attempt:
+        import daqp
+
+        upper, lower = _daqp_bounds(self.qp, lba, uba)
+        start = time.perf_counter()
+        if self._model is None or not self.warm:
+            model = daqp.Model()
+            model.settings = DAQP_SETTINGS
+            flag, _ = model.setup(self._H, g, self._A, upper, lower, self._sense.copy())
+            if flag < 0:
+                return Attempt(None, f"daqp setup {flag}", False, 0, time.perf_counter() - start)
+            self._model = model if self.warm else None
+        else:
+            model = self._model
+            model.update(f=g, bupper=upper, blower=lower)
+        x, _, flag, info = model.solve()
+        elapsed = time.perf_counter() - start
+        words = f"daqp {flag} ({DAQP_EXIT.get(flag, 'unknown')})"
+        if flag < 0:
+            self._model = None   # do not warm-start the next step from a failed active set
+        return Attempt(np.array(x, dtype=float), words, flag in (1, 4), int(info.get("iterations", 0)), elapsed,
+                       infeasible=flag == -1)
+
+
+class CasadiSolver:
+    """CasADi's ``conic`` with the DAQP plugin, built once (the plugin sets DAQP up on every call)."""
+
+    label = "casadi (daqp)"
+
+    def __init__(self, qp: CondensedQP):
         import casadi as ca
 
         self.qp = qp
-        self.warm_start = warm_start
         nw = qp.H.shape[0]
         self._H = ca.DM(qp.H)
         self._A = ca.DM(qp.A) if qp.A.size else ca.DM(0, nw)
         self._lbx = ca.DM(qp.lbx)
         self._ubx = ca.DM(qp.ubx)
         self._solver = ca.conic("mpc", "daqp", {"h": self._H.sparsity(), "a": self._A.sparsity()},
-                                {"error_on_fail": False, "print_time": False,
-                                 "daqp": {"primal_tol": 1e-12, "zero_tol": 1e-14}})
-        self._lam_x = None
-        self._lam_a = None
+                                {"error_on_fail": False, "print_time": False, "daqp": DAQP_SETTINGS})
 
-    def reset(self):
-        self._lam_x = self._lam_a = None
+    def reset(self) -> None:
+        pass
 
-    def step(self, x, F_prev) -> StepResult:
-        qp = self.qp
-        theta = qp.theta(x, F_prev)
-        g = qp.G @ theta
-        lba, uba = qp.bounds(theta)
-        args = dict(h=self._H, g=g, a=self._A, lba=lba, uba=uba, lbx=self._lbx, ubx=self._ubx)
-        if self.warm_start and self._lam_x is not None:
-            args.update(lam_x0=self._lam_x, lam_a0=self._lam_a)
+    def solve(self, theta, g, lba, uba) -> Attempt:
         start = time.perf_counter()
-        sol = self._solver(**args)
+        sol = self._solver(h=self._H, g=g, a=self._A, lba=lba, uba=uba, lbx=self._lbx, ubx=self._ubx)
         elapsed = time.perf_counter() - start
         stats = self._solver.stats()
-        w = np.asarray(sol["x"]).ravel()
-        if self.warm_start:
-            self._lam_x, self._lam_a = sol["lam_x"], sol["lam_a"]
-        code = str(stats.get("return_status", ""))
+        code = stats.get("return_status", "")
+        try:
+            code = int(code)
+        except (TypeError, ValueError):
+            pass
         words = f"daqp {code} ({DAQP_EXIT[code]})" if code in DAQP_EXIT else f"daqp {code}"
-        return _checked(qp, w, theta, words, bool(stats.get("success", False)),
-                        int(stats.get("iter_count", 0) or 0), elapsed)
+        return Attempt(np.asarray(sol["x"]).ravel(), words, bool(stats.get("success", False)),
+                       int(stats.get("iter_count", 0) or 0), elapsed, infeasible=code == -1)
 
 
-class CvxpyController:
-    """The same QP in CVXPY with the state as a ``cp.Parameter`` (DPP: compiled once).
-
-    Solved by OSQP with tight tolerances and solution polishing (an exact
-    active-set refinement); the force is scaled to ``|u~| <= 1``, which is what
-    OSQP needs here (in newtons, with B ~ 0.02, it takes thousands of iterations
-    and can be off by newtons).  A step where OSQP does not reach "optimal"
-    (it stalls on some problems with deflection slacks) is solved again by
-    Clarabel, an interior-point method; the status then says so.
-    """
-
-    name = "cvxpy"
-    OPTIONS = {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 20_000, "polishing": True, "warm_starting": True}
-    # Tight: this QP is ill-conditioned when the deflection limit is active (1e-10 left the
-    # first move 1e-4 N off DAQP's active-set answer; 1e-14 agrees to 1e-7 N).
-    FALLBACK = {"tol_gap_abs": 1e-14, "tol_gap_rel": 1e-14, "tol_feas": 1e-14, "tol_ktratio": 1e-12, "max_iter": 500}
+class CompiledCvxpy:
+    """The QP in CVXPY with ``theta`` as a ``cp.Parameter`` (DPP: canonicalised once), shared by the
+    CVXPY attempts of one design; ``1/2 w'Hw`` as a sum of squares of a Cholesky factor keeps it DPP."""
 
     def __init__(self, qp: CondensedQP):
         import cvxpy as cp
 
-        self.qp = qp
         nw = qp.H.shape[0]
-        self._theta = cp.Parameter(qp.G.shape[1])
-        self._w = cp.Variable(nw)
-        # 1/2 w'Hw as a sum of squares of a Cholesky factor keeps the problem DPP and quick to canonicalise.
+        self.theta = cp.Parameter(qp.G.shape[1])
+        self.w = cp.Variable(nw)
         Lc = np.linalg.cholesky(qp.H)
-        objective = 0.5 * cp.sum_squares(Lc.T @ self._w) + (qp.G @ self._theta) @ self._w
+        objective = 0.5 * cp.sum_squares(Lc.T @ self.w) + (qp.G @ self.theta) @ self.w
         finite_u = np.isfinite(qp.ubx)
-        constraints = [self._w >= qp.lbx, self._w[finite_u] <= qp.ubx[finite_u]]
+        constraints = [self.w >= qp.lbx, self.w[finite_u] <= qp.ubx[finite_u]]
         if qp.A.size:
             lo = np.isfinite(qp.lba0)
             up = np.isfinite(qp.uba0)
             if lo.any():
-                constraints.append(qp.A[lo] @ self._w >= qp.lba0[lo] + qp.La[lo] @ self._theta)
+                constraints.append(qp.A[lo] @ self.w >= qp.lba0[lo] + qp.La[lo] @ self.theta)
             if up.any():
-                constraints.append(qp.A[up] @ self._w <= qp.uba0[up] + qp.Ua[up] @ self._theta)
-        self._problem = cp.Problem(cp.Minimize(objective), constraints)
-        self._theta.value = np.zeros(qp.G.shape[1])
-        self._problem.solve(solver=cp.OSQP, **self.OPTIONS)   # compile once (DPP), warm up
+                constraints.append(qp.A[up] @ self.w <= qp.uba0[up] + qp.Ua[up] @ self.theta)
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        self.theta.value = np.zeros(qp.G.shape[1])
+        self.solve("DAQP", CvxpySolver.OPTIONS["DAQP"])   # compile once (DPP), warm up
 
-    def reset(self):
-        pass
-
-    def _solve(self, solver, options) -> str:
-        return _solve_with(self._problem, solver, options)
-
-    def step(self, x, F_prev) -> StepResult:
+    def solve(self, solver: str, options: dict) -> str:
         import cvxpy as cp
 
-        qp = self.qp
-        theta = qp.theta(x, F_prev)
-        self._theta.value = theta
-        start = time.perf_counter()
-        status = self._solve(cp.OSQP, self.OPTIONS)
-        if status != cp.OPTIMAL:
-            status = self._solve(cp.CLARABEL, self.FALLBACK) + f" (Clarabel, after OSQP: {status})"
-        elapsed = time.perf_counter() - start
-        w = self._w.value
-        ok = status.split(" ")[0] in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and w is not None
-        w = np.full(qp.H.shape[0], np.nan) if w is None else np.asarray(w)
-        iters = self._problem.solver_stats.num_iters if self._problem.solver_stats else 0
-        return _checked(qp, w, theta, status, ok, int(iters or 0), elapsed)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)   # every solution is checked anyway
+                self.problem.solve(solver=solver, **options)
+            return self.problem.status
+        except cp.error.SolverError as e:
+            return f"error: {e}"
 
 
-def _solve_with(problem, solver, options) -> str:
-    import cvxpy as cp
+class CvxpySolver:
+    """One CVXPY attempt on the compiled problem: DAQP (an exact active-set answer, as the other
+    backends) or Clarabel.
 
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)   # we check every solution ourselves
-            problem.solve(solver=solver, **options)
-        return problem.status
-    except cp.error.SolverError as e:
-        return f"error: {e}"
-
-
-def _checked(qp: CondensedQP, w, theta, status, solver_ok, iterations, elapsed) -> StepResult:
-    """Never trust the flag: finite, within bounds and constraints, or it is a failure."""
-    if not np.all(np.isfinite(w)):
-        return StepResult(None, f"{status}: NaN in the solution", iterations, elapsed, float("inf"), False)
-    bound_violation, row_violation = qp.violations(w, theta)
-    violation = max(bound_violation, row_violation)
-    ok = solver_ok and bound_violation <= BOUND_TOL and row_violation <= ROW_TOL
-    if solver_ok and not ok:
-        status = (f"{status}, but it violates a bound by {bound_violation:.2g} (scaled) or a constraint by "
-                  f"{row_violation:.2g}")
-    F = qp.F_scale * w[: qp.n_inputs]
-    return StepResult(F if ok else None, status, iterations, elapsed, violation, ok)
-
-
-class ClippedLqrController:
-    """The baseline: the discrete LQR gain of the same model and weights, clipped to +/- F_max.
-
-    ``F = clip(F_ss - K (z - z_ss), -F_max, F_max)``, with the same task
-    coordinates, sample time and weights as the MPC it is compared with.
+    Clarabel is tight, because this QP is ill-conditioned when the deflection limit is active
+    (1e-10 left the first move 1e-4 N off DAQP's active-set answer; 1e-14 agrees to 1e-7 N).
+    OSQP is not used: on the speed task it ran into its iteration limit on most steps (0.4 s each).
     """
 
-    name = "clipped-lqr"
+    OPTIONS = {"DAQP": dict(DAQP_SETTINGS),
+               "CLARABEL": {"tol_gap_abs": 1e-14, "tol_gap_rel": 1e-14, "tol_feas": 1e-14, "tol_ktratio": 1e-12,
+                            "max_iter": 500}}
 
-    def __init__(self, K_task: np.ndarray, task, F_max: float):
-        self.K = K_task
-        self.task = task
-        self.F_max = F_max
+    def __init__(self, compiled: CompiledCvxpy, solver: str = "DAQP"):
+        self.compiled = compiled
+        self.solver = solver
+        self.options = self.OPTIONS[solver]
+        self.label = f"cvxpy {solver.lower()}"
 
-    def reset(self):
+    def reset(self) -> None:
         pass
 
-    def step(self, x, F_prev) -> StepResult:
+    def solve(self, theta, g, lba, uba) -> Attempt:
+        import cvxpy as cp
+
+        c = self.compiled
+        c.theta.value = theta
         start = time.perf_counter()
-        e = self.task.T @ np.asarray(x) - self.task.z_ss
-        F = np.clip(self.task.F_ss - self.K @ e, -self.F_max, self.F_max)
+        status = c.solve(self.solver, self.options)
         elapsed = time.perf_counter() - start
-        ok = bool(np.all(np.isfinite(F)))
-        return StepResult(F if ok else None, "clipped" if ok else "NaN", 0, elapsed, 0.0, ok)
+        w = c.w.value
+        stats = c.problem.solver_stats
+        iterations = int(stats.num_iters or 0) if stats is not None and stats.num_iters is not None else 0
+        return Attempt(None if w is None else np.asarray(w, dtype=float), f"{self.label}: {status}",
+                       status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE), iterations, elapsed,
+                       infeasible=status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE))
+
+
+class ClarabelSolver:
+    """Clarabel on the same QP (bounds and rows as one nonnegative cone), set up once, updated per step."""
+
+    label = "clarabel"
+    SETTINGS = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-12, "max_iter": 200,
+                "presolve_enable": False}
+
+    def __init__(self, qp: CondensedQP):
+        self.qp = qp
+        self._up = np.isfinite(qp.uba0)
+        self._lo = np.isfinite(qp.lba0)
+        self._ub = np.isfinite(qp.ubx)
+        self._lb = np.isfinite(qp.lbx)
+        self._solver = None
+
+    def reset(self) -> None:
+        pass
+
+    def _b(self, lba, uba):
+        qp = self.qp
+        return np.concatenate([uba[self._up], -lba[self._lo], qp.ubx[self._ub], -qp.lbx[self._lb]])
+
+    def _build(self, g, b):
+        import clarabel
+        from scipy import sparse
+
+        qp = self.qp
+        nw = qp.H.shape[0]
+        rows = np.vstack([qp.A[self._up], -qp.A[self._lo], np.eye(nw)[self._ub], -np.eye(nw)[self._lb]])
+        settings = clarabel.DefaultSettings()
+        settings.verbose = False
+        for key, value in self.SETTINGS.items():
+            setattr(settings, key, value)
+        return clarabel.DefaultSolver(sparse.triu(sparse.csc_matrix(qp.H)).tocsc(), np.asarray(g, dtype=float),
+                                      sparse.csc_matrix(rows), b, [clarabel.NonnegativeConeT(len(b))], settings)
+
+    def solve(self, theta, g, lba, uba) -> Attempt:
+        b = self._b(lba, uba)
+        start = time.perf_counter()
+        if self._solver is None:
+            self._solver = self._build(g, b)
+        else:
+            self._solver.update(q=np.asarray(g, dtype=float), b=b)
+        result = self._solver.solve()
+        elapsed = time.perf_counter() - start
+        status = str(result.status)
+        return Attempt(np.asarray(result.x, dtype=float), f"clarabel: {status}", status == "Solved",
+                       int(result.iterations), elapsed, infeasible="Infeasible" in status)

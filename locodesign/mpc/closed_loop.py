@@ -1,89 +1,125 @@
 """Closed-loop runs of a controller on the continuous plant.
 
 Between samples the plant is integrated exactly (zero-order hold of the true
-plant, which may have other mu and k than the controller's model); one move
-per sample, ``round(t_final / dt)`` moves.  A step whose solution fails its
-check stops the run cleanly: the record keeps everything up to it, and says
-at which step and in the solver's words.
+plant, which may have other mu and k than the controller's model, with any
+external forces held constant); one move per sample, ``round(t_final / dt)``
+moves.  Every step records the move it applied, the words of what produced
+it and its source (a solver, or the shifted plan when every solver failed),
+so a run says how many steps were recovered or fell back.  Only a step that
+could apply no move at all stops the run; that step has no move (NaN, null
+in JSON), never a made-up one.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..plant import Plant
+from ..plant import Plant, zoh
 
 
 @dataclass(frozen=True)
 class ClosedLoopRun:
-    """A sampled closed-loop run.  ``F[k]`` is held on ``[t_k, t_k+1)``; the last entry
-    is the move the controller would apply at ``t_final``."""
+    """A sampled closed-loop run.
+
+    ``F[k]`` (N, one column per powered unit) is held on ``[t_k, t_k+1)``; the last
+    row is the move the controller would apply at ``t_final``, or NaN at a step
+    where the run stopped.  ``source[k]`` names the solver whose answer was used,
+    ``"shifted plan"`` for a fallback, ``""`` for the stopping step.
+    """
 
     t: np.ndarray
     x: np.ndarray
     F: np.ndarray
     status: tuple[str, ...]
+    source: tuple[str, ...]
     iterations: np.ndarray
     solve_time: np.ndarray
     max_violation: float
     force_violation: float
     failed_step: int | None = None
     message: str = ""
-    deflection: np.ndarray = field(default=None)
+    deflection: np.ndarray | None = None
+    recovered_steps: int = 0
+    fallback_steps: int = 0
 
     @property
     def ok(self) -> bool:
         return self.failed_step is None
 
+    @property
+    def applied(self) -> np.ndarray:
+        """Mask of the steps that applied a move."""
+        return np.all(np.isfinite(self.F), axis=1)
 
-def simulate(controller, model_plant: Plant, plant: Plant, x0, t_final: float, dt: float,
-             disturbance: float = 0.0, F_max: float | None = None, F_prev0=0.0, progress=None) -> ClosedLoopRun:
-    """Run ``controller.step(x, F_prev)`` on ``plant`` from ``x0`` for ``t_final`` seconds.
 
-    ``disturbance`` is a constant force (N) added to the engine's traction,
-    unknown to the controller (the step response).  ``progress(k, steps)`` is
-    called before each step.
+def external_forces(plant: Plant, disturbance: float = 0.0, grade: float = 0.0) -> np.ndarray:
+    """Constant forces on each unit (N) that no controller model knows: ``disturbance`` on the
+    engine (the step response) and an uphill ``grade`` (rise over run), ``-M_i g grade`` on unit i."""
+    f = -np.asarray(plant.masses) * plant.g * grade
+    f[0] += disturbance
+    return f
+
+
+def force_violation(F: np.ndarray, F_min, F_max) -> float:
+    """Largest amount (N) by which an applied move leaves ``[F_min, F_max]`` (0 within)."""
+    F = np.asarray(F, dtype=float)
+    F = F[np.all(np.isfinite(F), axis=1)] if F.ndim == 2 else F
+    if not F.size:
+        return 0.0
+    return float(max(0.0, np.max(F - F_max), np.max(np.asarray(F_min) - F)))
+
+
+def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: float = 0.0,
+             grade: float = 0.0, progress=None) -> ClosedLoopRun:
+    """Run ``controller.step(x)`` on ``plant`` from ``x0`` for ``t_final`` seconds.
+
+    ``disturbance`` (N on the engine) and ``grade`` are unknown to the controller.
+    ``progress(k, steps)`` is called before each step.
     """
-    Ad, Bd = plant.discretize(dt)
+    dt = policy.dt
+    n, m = plant.n_states, plant.n_inputs
+    E = np.zeros((n, plant.n_units))
+    E[1::2] = np.diag(1.0 / np.asarray(plant.masses))
+    Ad, Bd = zoh(plant.A, np.hstack([plant.B, E]), dt)
+    Bd, Ed = Bd[:, :m], Bd[:, m:]
+    drift = Ed @ external_forces(plant, disturbance, grade)
     steps = int(round(t_final / dt))
-    n = plant.n_states
     X = np.zeros((steps + 1, n))
-    F = np.zeros((steps + 1, plant.n_inputs))
+    F = np.full((steps + 1, m), np.nan)
     X[0] = x0
-    status, iterations, times = [], [], []
+    status, source, iterations, times = [], [], [], []
+    recovered = 0
     max_violation = 0.0
-    F_prev = np.atleast_1d(F_prev0).astype(float)
-    if hasattr(controller, "reset"):
-        controller.reset()
-    d = np.zeros(plant.n_inputs)
-    d[0] = disturbance
     failed, message = None, ""
     last = steps
     for k in range(steps + 1):
         if progress is not None:
             progress(k, steps)
-        result = controller.step(X[k], F_prev)
+        result = controller.step(X[k])
         status.append(result.status)
+        source.append(result.source)
         iterations.append(result.iterations)
         times.append(result.solve_time)
-        max_violation = max(max_violation, result.violation)
         if not result.ok:
-            failed, message = k, f"step {k} (t = {k * dt:g} s): {result.status}"
-            last = k
+            failed, message, last = k, f"step {k} (t = {k * dt:g} s): {result.status}", k
             break
+        max_violation = max(max_violation, result.violation)
+        recovered += result.recovered
         F[k] = result.F
-        F_prev = result.F
         if k < steps:
-            X[k + 1] = Ad @ X[k] + Bd @ (F[k] + d)
+            X[k + 1] = Ad @ X[k] + Bd @ F[k] + drift
             if not np.all(np.isfinite(X[k + 1])):
-                failed, message = k + 1, f"step {k + 1}: the state is not finite"
-                last = k + 1
+                failed, message, last = k + 1, f"step {k + 1}: the state is not finite", k + 1
+                status.append("the state is not finite")
+                source.append("")
+                iterations.append(0)
+                times.append(0.0)
                 break
     t = np.arange(last + 1) * dt
-    F = F[: last + 1]
-    force_violation = 0.0 if F_max is None else float(max(0.0, np.abs(F).max() - F_max)) if len(F) else 0.0
-    return ClosedLoopRun(t, X[: last + 1], F, tuple(status), np.array(iterations), np.array(times), max_violation,
-                         force_violation, failed, message,
-                         X[: last + 1] @ plant.deflection_matrix.T if plant.n_units > 1 else None)
+    F, X = F[: last + 1], X[: last + 1]
+    fallback = sum(1 for s in source if s == "shifted plan")
+    return ClosedLoopRun(t, X, F, tuple(status), tuple(source), np.array(iterations), np.array(times),
+                         max_violation, force_violation(F, policy.F_min, policy.F_max), failed, message,
+                         X @ plant.deflection_matrix.T if plant.n_units > 1 else None, recovered, fallback)

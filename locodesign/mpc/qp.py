@@ -6,22 +6,33 @@ with error ``e = z - z_ss`` and input error ``F - F_ss``:
 - regulation (the paper's impulse): ``T = I``, ``z_ss = 0``, ``F_ss = 0``;
 - speed task (``v_ref``): ``z = [deflections, velocities]`` (positions drop out,
   so the rigid-body mode is not in the cost), ``z_ss`` has every velocity at
-  ``v_ref`` and each coupler stretched to pull the friction of the cars behind
-  it, ``F_ss = mu g sum(M) v_ref``.
+  ``v_ref`` and each coupler stretched to pull the resistance of the units behind
+  it, ``F_ss`` the traction that holds the train at ``v_ref``.
+
+Offset-free speed tracking (Pannocchia & Rawlings 2003; Maeder, Borrelli &
+Morari 2009): the speed task's model carries an unknown constant force ``d_i``
+on every unit (a grade, a wrong mu), estimated on line by
+:class:`~locodesign.mpc.observer.DisturbanceObserver`.  The steady state is
+affine in it, ``z_ss = z0 + Zd d``, ``F_ss = f0 + Fd d``, and in error
+coordinates the disturbance cancels from the prediction, so the QP only sees
+``d`` through its target.  With several powered units the steady traction is
+split by the input weight, ``F_ss = R^-1 1 (1' R^-1 1)^-1 F_total``.
 
 Cost ``sum_{i<N} e_i'Q e_i + (F_i - F_ss)'R(F_i - F_ss) + e_N'P e_N`` with P from the
 discrete Riccati equation (so the unconstrained MPC *is* the infinite-horizon
-LQR).  The decision vector is ``w = [u~_0 .. u~_{N-1}, s~]`` with the force
-scaled, ``F = F_max u~`` (``|u~| <= 1``: well conditioned whatever the masses),
-and deflection slacks ``s = deflection_max s~ >= 0`` with an exact L1 penalty
-(plus a tiny quadratic so that H is positive definite for DAQP); in a
-multi-stage problem one slack per step bounds every scenario's violation, so
-the penalty falls on the worst scenario and the QP stays small.
+LQR).  The decision vector is ``w = [u~_0 .. u~_{N-1}, s~]`` with each force
+scaled, ``F_j = scale_j u~_j`` (``scale_j = max(F_max_j, -F_min_j)``, so
+``F_min_j/scale_j <= u~_j <= F_max_j/scale_j`` is well conditioned whatever the
+masses), and deflection slacks ``s = deflection_max s~ >= 0`` with an exact L1
+penalty (plus a tiny quadratic so that H is positive definite for DAQP); in a
+multi-stage problem one slack per checked step bounds every scenario's
+violation, so the penalty falls on the worst scenario and the QP stays small.
 
-Everything the state enters is affine in ``theta = [x, F_prev, 1]``:
-``g = G theta``, ``lba = lba0 + La theta``, ``uba = uba0 + Ua theta``.
-Multi-stage (robust) MPC stacks one such scenario per (mu, k) with the first
-move shared (non-anticipativity), see :func:`multi_stage`.
+Everything the state enters is affine in ``theta = [x, F_prev, 1, d_1, .., d_S]``
+(one disturbance estimate per scenario): ``g = G theta``,
+``lba = lba0 + La theta``, ``uba = uba0 + Ua theta``.  Multi-stage (robust) MPC
+stacks one such scenario per (mu, k) with the first move shared
+(non-anticipativity), see :func:`multi_stage`.
 """
 
 from __future__ import annotations
@@ -35,67 +46,130 @@ from ..errors import ProblemError
 from ..plant import Plant, zoh
 
 SLACK_QUADRATIC = 1e-6   # relative to the L1 penalty: keeps H positive definite
+DENSE_CHECK_STEPS = 10   # multi-stage: deflection limits on every one of the first steps, then once per block
 
 
 @dataclass(frozen=True)
 class Task:
-    """Task coordinates ``z = T x`` and the steady state ``(z_ss, F_ss)`` to regulate to."""
+    """Task coordinates ``z = T x`` and the steady state to regulate to.
+
+    The steady state is affine in the disturbance estimate ``d`` (one force per
+    unit, N; none for regulation): ``z_ss = z0 + Zd d``, ``F_ss = f0 + Fd d``.
+    ``E`` is where ``d`` enters the continuous model, in task coordinates.
+    """
 
     T: np.ndarray
-    z_ss: np.ndarray
-    F_ss: np.ndarray
+    z0: np.ndarray
+    Zd: np.ndarray
+    f0: np.ndarray
+    Fd: np.ndarray
+    E: np.ndarray
     deflection_rows: np.ndarray   # rows of z giving each coupler deflection
     names: tuple[str, ...]
+    v_ref: float | None = None
+
+    @property
+    def n_disturbances(self) -> int:
+        return self.Zd.shape[1]
+
+    def z_ss(self, d=None) -> np.ndarray:
+        return self.z0 if d is None or not self.n_disturbances else self.z0 + self.Zd @ d
+
+    def F_ss(self, d=None) -> np.ndarray:
+        return self.f0 if d is None or not self.n_disturbances else self.f0 + self.Fd @ d
 
 
 def regulation_task(plant: Plant) -> Task:
-    n = plant.n_states
-    return Task(np.eye(n), np.zeros(n), np.zeros(plant.n_inputs), plant.deflection_matrix, plant.state_names)
+    """Back to rest: ``T = I``, no disturbance model."""
+    n, m = plant.n_states, plant.n_inputs
+    return Task(np.eye(n), np.zeros(n), np.zeros((n, 0)), np.zeros(m), np.zeros((m, 0)), np.zeros((n, 0)),
+                plant.deflection_matrix, plant.state_names)
 
 
-def speed_task(plant: Plant, v_ref: float) -> Task:
-    """Coordinates ``[d_1 .. d_{N-1}, v_1 .. v_N]`` and the cruise at ``v_ref``."""
-    if plant.n_inputs != 1 or plant.powered != (0,):
-        raise ProblemError("the speed task (v_ref) needs the engine as the only powered unit", key="v_ref")
-    nu = plant.n_units
+def traction_split(R: np.ndarray) -> np.ndarray:
+    """Weights ``w`` (sum 1) that share a total steady traction among the powered units at least cost ``F'RF``."""
+    ones = np.ones(R.shape[0])
+    w = np.linalg.solve(R, ones)
+    return w / (ones @ w)
+
+
+def speed_task(plant: Plant, v_ref: float, R: np.ndarray | None = None) -> Task:
+    """Coordinates ``[d_1 .. d_{N-1}, v_1 .. v_N]`` and the cruise at ``v_ref``, offset-free.
+
+    Unit ``i`` in steady state: ``F_i + d_i - c_i v + k_{i-1} delta_{i-1} - k_i delta_i = 0``
+    with ``c_i = mu M_i g``, so the coupler behind unit ``j`` carries
+    ``k_j delta_j = sum_{i > j} (c_i v - F_i - d_i)`` (viscous coupler damping carries
+    nothing when all velocities are equal) and the total traction is ``sum_i (c_i v - d_i)``.
+    """
+    nu, m = plant.n_units, plant.n_inputs
+    R = np.eye(m) if R is None else np.asarray(R, dtype=float)
     T = np.vstack([plant.deflection_matrix, np.eye(plant.n_states)[1::2]])
-    friction = plant.mu * plant.g * np.asarray(plant.masses) * v_ref
-    # Coupler j pulls every car behind it: k_j d_j = friction of units j+1 .. N (viscous coupler
-    # damping carries nothing in steady state, when all velocities are equal).
-    deflections = np.array([friction[j + 1:].sum() / plant.stiffness[j] for j in range(nu - 1)])
-    z_ss = np.concatenate([deflections, np.full(nu, v_ref)])
-    rows = np.eye(len(z_ss))[: nu - 1]
+    c = plant.mu * plant.g * np.asarray(plant.masses)
+    split = traction_split(R)
+    f0 = split * c.sum() * v_ref
+    Fd = -np.outer(split, np.ones(nu))
+    # Traction on each unit (N x ...): zero on unpowered units.
+    on_unit = np.zeros((nu, m))
+    on_unit[list(plant.powered), np.arange(m)] = 1.0
+    unit_f0, unit_Fd = on_unit @ f0, on_unit @ Fd
+    behind = np.triu(np.ones((nu - 1, nu)), k=1)   # row j sums units j+1 .. N (0-based: units > j)
+    k = np.asarray(plant.stiffness)[:, None] if nu > 1 else np.zeros((0, 1))
+    delta0 = (behind @ (c * v_ref - unit_f0))[:, None] / k if nu > 1 else np.zeros((0, 1))
+    delta_d = (behind @ (-unit_Fd - np.eye(nu))) / k if nu > 1 else np.zeros((0, nu))
+    z0 = np.concatenate([delta0.ravel(), np.full(nu, float(v_ref))])
+    Zd = np.vstack([delta_d, np.zeros((nu, nu))])
+    E = np.zeros((plant.n_states, nu))
+    E[1::2] = np.diag(1.0 / np.asarray(plant.masses))
+    rows = np.eye(len(z0))[: nu - 1]
     names = tuple(f"d{j + 1}" for j in range(nu - 1)) + tuple(f"v{i + 1}" for i in range(nu))
-    return Task(T, z_ss, np.array([friction.sum()]), rows, names)
+    return Task(T, z0, Zd, f0, Fd, T @ E, rows, names, float(v_ref))
 
 
-def task_model(plant: Plant, task: Task, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """ZOH model of ``z = T x``: exact, because A depends on positions only through deflections."""
+def task_model(plant: Plant, task: Task, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """ZOH model ``z+ = Ad z + Bd F + Ed d`` of ``z = T x``: exact, because A depends on positions
+    only through deflections."""
     Tp = np.linalg.pinv(task.T)
     Az = task.T @ plant.A @ Tp
     if not np.allclose(Az @ task.T, task.T @ plant.A, atol=1e-12 * max(1.0, np.abs(plant.A).max())):
-        raise ProblemError("the task coordinates do not give a closed model")
-    return zoh(Az, task.T @ plant.B, dt)
+        raise ValueError("the task coordinates do not give a closed model")
+    Bz = np.hstack([task.T @ plant.B, task.E])
+    Ad, Bdd = zoh(Az, Bz, dt)
+    m = plant.n_inputs
+    return Ad, Bdd[:, :m], Bdd[:, m:]
 
 
 @dataclass(frozen=True)
 class MpcSettings:
-    """The numbers of one MPC problem (see :class:`locodesign.problem.MpcSpec`)."""
+    """The numbers of one MPC problem (see :class:`locodesign.problem.MpcSpec`).
+
+    ``F_min`` and ``F_max`` hold one bound per powered unit (N); ``dF_max`` one rate
+    limit per powered unit (N per sample) or None.
+    """
 
     dt: float
     horizon: int
-    F_max: float
+    F_min: np.ndarray
+    F_max: np.ndarray
     Q: np.ndarray
     R: np.ndarray
-    dF_max: float | None = None
+    dF_max: np.ndarray | None = None
     deflection_max: float | None = None
     deflection_penalty: float = 1e4
     deflection_soft: bool = True
 
+    @property
+    def scale(self) -> np.ndarray:
+        """Per powered unit, the force that scaled move 1 stands for (N)."""
+        return np.maximum(self.F_max, -self.F_min)
+
 
 @dataclass(frozen=True)
 class CondensedQP:
-    """``min 1/2 w'Hw + (G theta)'w``, ``lbx <= w <= ubx``, ``lba0 + La theta <= A w <= uba0 + Ua theta``."""
+    """``min 1/2 w'Hw + (G theta)'w``, ``lbx <= w <= ubx``, ``lba0 + La theta <= A w <= uba0 + Ua theta``.
+
+    ``theta = [x, F_prev, 1, d_1 .. d_S]``; the first ``n_inputs`` entries of ``w``
+    are the scaled first move, ``F = scale * w[:n_inputs]``.
+    """
 
     H: np.ndarray
     G: np.ndarray
@@ -107,19 +181,29 @@ class CondensedQP:
     lbx: np.ndarray
     ubx: np.ndarray
     n_moves: int            # entries of w that are scaled forces (the rest are slacks)
-    F_scale: float          # F = F_scale * w[:m]
+    scale: np.ndarray       # F = scale * w[:m], per input
     n_inputs: int
     n_states: int           # length of x in theta
+    n_disturbances: int = 0  # per scenario
+    n_scenarios: int = 1
+    plan: np.ndarray | None = None   # (N m, nw): the nominal scenario's move sequence in newtons
 
-    def theta(self, x, F_prev) -> np.ndarray:
-        return np.concatenate([np.asarray(x, dtype=float), np.atleast_1d(F_prev).astype(float), [1.0]])
+    def theta(self, x, F_prev, disturbances=None) -> np.ndarray:
+        parts = [np.asarray(x, dtype=float), np.asarray(F_prev, dtype=float).reshape(self.n_inputs), [1.0]]
+        if self.n_disturbances:
+            d = np.zeros(self.n_scenarios * self.n_disturbances) if disturbances is None else disturbances
+            parts.append(np.asarray(d, dtype=float).ravel())
+        return np.concatenate(parts)
 
     def bounds(self, theta):
         return self.lba0 + self.La @ theta, self.uba0 + self.Ua @ theta
 
+    def first_move(self, w) -> np.ndarray:
+        return self.scale * np.asarray(w)[: self.n_inputs]
+
     def unconstrained_first_move(self) -> np.ndarray:
-        """``dF0/dtheta`` with no constraint active: ``-(H^-1 G)`` first rows, scaled to newtons."""
-        return -self.F_scale * np.linalg.solve(self.H, self.G)[: self.n_inputs]
+        """``dF0/dtheta`` with no constraint active: ``-(H^-1 G)`` first rows, in newtons."""
+        return -self.scale[:, None] * np.linalg.solve(self.H, self.G)[: self.n_inputs]
 
     def violations(self, w, theta) -> tuple[float, float]:
         """Largest violation by ``w`` of the bounds (scaled force) and of the rows
@@ -132,9 +216,6 @@ class CondensedQP:
             Aw = self.A @ w
             row = float(max(0.0, np.max(lba - Aw), np.max(Aw - uba)))
         return bound, row
-
-    def violation(self, w, theta) -> float:
-        return max(self.violations(w, theta))
 
 
 def _prediction(Ad, Bd, N):
@@ -159,43 +240,52 @@ def terminal_weight(Ad, Bd, Q, R) -> np.ndarray:
     return 0.5 * (P + P.T)
 
 
-def scenario_qp(plant: Plant, task: Task, s: MpcSettings) -> "ScenarioPieces":
-    """The cost and constraint pieces of one scenario, as affine maps of theta and U~."""
-    Ad, Bd = task_model(plant, task, s.dt)
-    n, m = Bd.shape
-    N = s.horizon
-    P = terminal_weight(Ad, Bd, s.Q, s.R)
-    Phi, Gamma = _prediction(Ad, Bd, N)
-    nx = plant.n_states
-    n_theta = nx + m + 1
-    # e_0 = T x - z_ss  ->  as a map of theta
-    E0 = np.zeros((n, n_theta))
-    E0[:, :nx] = task.T
-    E0[:, -1] = -task.z_ss
-    # U (newtons) = F_max U~ ; V = U - F_ss (each step)
-    Uss = np.zeros((N * m, n_theta))
-    Uss[:, -1] = np.tile(task.F_ss, N)
-    # stacked errors e_1..e_N = L theta + Gs U~
-    L = Phi @ E0 - Gamma @ Uss
-    Gs = Gamma * s.F_max
-    Qbar = np.kron(np.eye(N), s.Q)
-    Qbar[-n:, -n:] = P
-    Rbar = np.kron(np.eye(N), s.R)
-    H = 2 * (Gs.T @ Qbar @ Gs + s.F_max**2 * Rbar)
-    G = 2 * (Gs.T @ Qbar @ L - s.F_max * Rbar @ Uss)
-    return ScenarioPieces(H, G, L, Gs, Ad, Bd, P, task)
-
-
 @dataclass(frozen=True)
 class ScenarioPieces:
+    """One scenario's cost and prediction as affine maps of theta and the scaled moves U~."""
+
     H: np.ndarray
     G: np.ndarray
     L: np.ndarray       # e_{1..N} = L theta + Gs U~
     Gs: np.ndarray
     Ad: np.ndarray
     Bd: np.ndarray
+    Ed: np.ndarray      # disturbance input of the discrete task model
     P: np.ndarray
     task: Task
+    Zmap: np.ndarray    # z_ss = Zmap theta (the target enters through the constant and d_j)
+
+
+def scenario_qp(plant: Plant, task: Task, s: MpcSettings, index: int = 0, n_scenarios: int = 1) -> ScenarioPieces:
+    """The cost and constraint pieces of scenario ``index``, as affine maps of theta and U~."""
+    Ad, Bd, Ed = task_model(plant, task, s.dt)
+    n, m = Bd.shape
+    N = s.horizon
+    P = terminal_weight(Ad, Bd, s.Q, s.R)
+    Phi, Gamma = _prediction(Ad, Bd, N)
+    nx, nd = plant.n_states, task.n_disturbances
+    n_theta = nx + m + 1 + n_scenarios * nd
+    one = nx + m
+    d_cols = slice(one + 1 + index * nd, one + 1 + (index + 1) * nd)
+    # z_ss and F_ss as maps of theta: the constant column and this scenario's disturbance columns
+    Zmap = np.zeros((n, n_theta))
+    Zmap[:, one] = task.z0
+    Zmap[:, d_cols] = task.Zd
+    Fmap = np.zeros((m, n_theta))
+    Fmap[:, one] = task.f0
+    Fmap[:, d_cols] = task.Fd
+    E0 = -Zmap.copy()                 # e_0 = T x - z_ss
+    E0[:, :nx] = task.T
+    Uss = np.tile(Fmap, (N, 1))       # F_ss at every step of the horizon
+    S = np.kron(np.eye(N), np.diag(s.scale))
+    L = Phi @ E0 - Gamma @ Uss        # stacked errors e_1..e_N = L theta + Gs U~
+    Gs = Gamma @ S
+    Qbar = np.kron(np.eye(N), s.Q)
+    Qbar[-n:, -n:] = P
+    Rbar = np.kron(np.eye(N), s.R)
+    H = 2 * (Gs.T @ Qbar @ Gs + S @ Rbar @ S)
+    G = 2 * (Gs.T @ Qbar @ L - S @ Rbar @ Uss)
+    return ScenarioPieces(H, G, L, Gs, Ad, Bd, Ed, P, task, Zmap)
 
 
 def blocking_matrix(n_steps: int, block: int) -> np.ndarray:
@@ -207,6 +297,18 @@ def blocking_matrix(n_steps: int, block: int) -> np.ndarray:
     return M
 
 
+def checked_steps(horizon: int, block: int) -> np.ndarray:
+    """Prediction steps (1-based) whose deflection is limited: all of them for one scenario;
+    with move blocking the first ``DENSE_CHECK_STEPS`` and then the last step of each block
+    (a held move makes the prediction smooth in between: the deflection oscillates with a
+    period of seconds, a block is half a second)."""
+    if block <= 1:
+        return np.arange(1, horizon + 1)
+    dense = np.arange(1, min(DENSE_CHECK_STEPS, horizon) + 1)
+    sparse = np.arange(DENSE_CHECK_STEPS + block, horizon + 1, block)
+    return np.unique(np.concatenate([dense, sparse, [horizon]]))
+
+
 def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
                 branch_block: int = 1) -> tuple[CondensedQP, list[ScenarioPieces]]:
     """One condensed QP over scenarios that share the first move (robust horizon 1).
@@ -216,71 +318,82 @@ def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
     (move blocking), which keeps the dense QP small enough for a sample time of 0.1 s.
     Force limits hold exactly either way (a held force is one of the variables).
     """
-    pieces = [scenario_qp(p, t, s) for p, t in zip(plants, tasks)]
-    S = len(pieces)
+    S = len(plants)
+    pieces = [scenario_qp(p, t, s, j, S) for j, (p, t) in enumerate(zip(plants, tasks))]
     m = pieces[0].Bd.shape[1]
     N = s.horizon
-    block = blocking_matrix(N - 1, branch_block if S > 1 else 1)
+    block_size = branch_block if S > 1 else 1
+    block = blocking_matrix(N - 1, block_size)
     expand = np.kron(block, np.eye(m))            # (N-1) m x n_rest
     n_rest = expand.shape[1]
     n_moves = m + S * n_rest
-    n_theta = plants[0].n_states + m + 1
+    nd = tasks[0].n_disturbances
+    n_theta = plants[0].n_states + m + 1 + S * nd
+    steps = checked_steps(N, block_size)
     n_defl = pieces[0].task.deflection_rows.shape[0] if s.deflection_max is not None else 0
-    n_slack = N * n_defl if s.deflection_soft else 0   # shared by the scenarios: the worst one pays
+    n_slack = len(steps) * n_defl if s.deflection_soft else 0   # shared by the scenarios: the worst one pays
     nw = n_moves + n_slack
     H = np.zeros((nw, nw))
     G = np.zeros((nw, n_theta))
     rows_A, lo0, La, up0, Ua = [], [], [], [], []
-    selections = []
+    scale_rows = np.tile(s.scale, N)
+    plan = None
     for j, pc in enumerate(pieces):
         # U~_j = E_j w
         E = np.zeros((N * m, nw))
         E[:m, :m] = np.eye(m)
         E[m:, m + j * n_rest: m + (j + 1) * n_rest] = expand
-        selections.append(E)
+        if j == 0:
+            plan = scale_rows[:, None] * E
         H += E.T @ pc.H @ E / S
         G += E.T @ pc.G / S
         if s.dF_max is not None:
             # F_i - F_{i-1} in [-dF, dF]; F_{-1} = F_prev (theta)
-            D = (np.eye(N * m) - np.eye(N * m, k=-m)) * s.F_max
+            D = (np.eye(N * m) - np.eye(N * m, k=-m)) * scale_rows[None, :]
             rows = D @ E
             prev = np.zeros((N * m, n_theta))
             prev[:m, plants[0].n_states:plants[0].n_states + m] = np.eye(m)
+            limit = np.tile(s.dF_max, N)
             if j > 0:   # the first move's rate row is the same for every scenario
-                rows, prev = rows[m:], prev[m:]
+                rows, prev, limit = rows[m:], prev[m:], limit[m:]
             # Inside a held block (move blocking) the rate row is 0 <= dF: drop it.
             keep = np.any(rows != 0, axis=1) | np.any(prev != 0, axis=1)
-            rows, prev = rows[keep], prev[keep]
+            rows, prev, limit = rows[keep], prev[keep], limit[keep]
             rows_A.append(rows)
-            lo0.append(np.full(len(rows), -s.dF_max))
-            up0.append(np.full(len(rows), s.dF_max))
+            lo0.append(-limit)
+            up0.append(limit)
             La.append(prev)
             Ua.append(prev)
         if n_defl:
-            # |C_d (e_i + z_ss)| <= d_max + s_i  (i = 1..N), slack s = d_max s~
-            Cd = np.kron(np.eye(N), pc.task.deflection_rows)
-            offset = np.zeros((N * n_defl, n_theta))
-            offset[:, -1] = np.tile(pc.task.deflection_rows @ pc.task.z_ss, N)
+            # |C_d z_i| <= d_max + s_i at the checked steps; z_i = e_i + z_ss, slack s = d_max s~
+            nz = pc.L.shape[0] // N
+            pick = np.zeros((len(steps) * nz, N * nz))
+            for r, i in enumerate(steps):
+                pick[r * nz:(r + 1) * nz, (i - 1) * nz: i * nz] = np.eye(nz)
+            Cd = np.kron(np.eye(len(steps)), pc.task.deflection_rows) @ pick
+            offset = np.kron(np.ones((len(steps), 1)), pc.task.deflection_rows @ pc.Zmap)
             dmap = Cd @ pc.L + offset
-            slack = np.zeros((N * n_defl, nw))
+            slack = np.zeros((len(steps) * n_defl, nw))
             if s.deflection_soft:
-                slack[:, n_moves:] = -s.deflection_max * np.eye(N * n_defl)
+                slack[:, n_moves:] = -s.deflection_max * np.eye(len(steps) * n_defl)
             for sign in (1.0, -1.0):
                 rows_A.append(sign * Cd @ pc.Gs @ E + slack)
-                lo0.append(np.full(N * n_defl, -np.inf))
-                La.append(np.zeros((N * n_defl, n_theta)))
-                up0.append(np.full(N * n_defl, s.deflection_max))
+                lo0.append(np.full(len(steps) * n_defl, -np.inf))
+                La.append(np.zeros((len(steps) * n_defl, n_theta)))
+                up0.append(np.full(len(steps) * n_defl, s.deflection_max))
                 Ua.append(-sign * dmap)
     if n_slack:
         rho = s.deflection_penalty * s.deflection_max   # penalty per unit of scaled slack
-        G[n_moves:, -1] += rho
+        G[n_moves:, plants[0].n_states + m] += rho
         H[n_moves:, n_moves:] += SLACK_QUADRATIC * rho * np.eye(n_slack)
     H = 0.5 * (H + H.T)
     A = np.vstack(rows_A) if rows_A else np.zeros((0, nw))
     cat = lambda parts, width: np.vstack(parts) if parts else np.zeros((0, width))
-    lbx = np.concatenate([-np.ones(n_moves), np.zeros(n_slack)])
-    ubx = np.concatenate([np.ones(n_moves), np.full(n_slack, np.inf)])
+    lb_moves = np.concatenate([s.F_min / s.scale, np.tile(s.F_min / s.scale, S * (n_rest // m))])
+    ub_moves = np.concatenate([s.F_max / s.scale, np.tile(s.F_max / s.scale, S * (n_rest // m))])
+    lbx = np.concatenate([lb_moves, np.zeros(n_slack)])
+    ubx = np.concatenate([ub_moves, np.full(n_slack, np.inf)])
     qp = CondensedQP(H, G, A, np.concatenate(lo0) if lo0 else np.zeros(0), cat(La, n_theta),
                      np.concatenate(up0) if up0 else np.zeros(0), cat(Ua, n_theta), lbx, ubx, n_moves,
-                     s.F_max, m, plants[0].n_states)
+                     np.asarray(s.scale, dtype=float), m, plants[0].n_states, nd, S, plan)
     return qp, pieces

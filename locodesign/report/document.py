@@ -53,7 +53,12 @@ def markdown_report(result, figures: dict[str, str], extra_sections: list[str] =
     out += ["## Comparison", "", markdown_table(header, rows), ""]
     for ev in result.evaluations:
         out += [f"## {ev.name} ({ev.method})", "", f"Status: **{ev.status}**"
-                + (f": {ev.design.message}" if ev.design and ev.design.message else ""), ""]
+                + (f": {ev.reason}" if ev.reason else ""), ""]
+        if ev.task:
+            out += [markdown_table(["plant (mu, k)", "speed task", "v1 at the end (m/s)", "time to the band (s)"],
+                                   [[f"({t.mu:g}, {t.k:g})", "met" if t.met else ("limits cannot" if not t.feasible
+                                                                                else "MISSED"),
+                                     f"{t.final_speed:.4g}", f"{t.time_to_band:.4g}"] for t in ev.task]), ""]
         if ev.K is not None:
             out += [f"K = {gain_text(ev.K)}", ""]
         if ev.design and ev.design.solver:

@@ -68,13 +68,18 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path:
     fig, axes = plt.subplots(len(rows), 2, figsize=(10, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False)
     for (ax_f, ax_d), ev in zip(axes, rows):
         r = ev.responses[kind]
-        F = r.F[:, 0] if r.F.ndim == 2 else r.F
-        ax_f.plot(r.t, F, drawstyle="steps-post" if ev.method == "mpc" else "default")
-        limit = getattr(getattr(ev.design, "controller", None), "F_max", None)
-        if limit is not None:
+        F = r.F.reshape(len(r.t), -1)
+        names = ev.design.plant.input_names if ev.design is not None else ()
+        for j in range(F.shape[1]):
+            ax_f.plot(r.t, F[:, j], drawstyle="steps-post" if ev.method == "mpc" else "default",
+                      label=names[j] if F.shape[1] > 1 and j < len(names) else None)
+        if F.shape[1] > 1:
+            ax_f.legend(fontsize=7)
+        policy = getattr(ev.design, "controller", None)
+        if policy is not None:
             limited = True
-            for sign in (1, -1):
-                ax_f.axhline(sign * limit, color="r", lw=0.8, ls="--")
+            for value in set(np.concatenate([policy.F_min, policy.F_max]).tolist()):
+                ax_f.axhline(value, color="r", lw=0.8, ls="--")
         ax_d.plot(r.t, r.deflection)
         ax_f.set_ylabel(f"{ev.name}\nF (N)", fontsize=8)
         ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)

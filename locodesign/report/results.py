@@ -58,8 +58,15 @@ def solver_dict(solver) -> dict | None:
 
 
 def timings_dict(evaluations) -> dict:
-    return jsonable({ev.name: {"solve_time": ev.design.solver.solve_time, "build_time": ev.design.solver.build_time}
-                     for ev in evaluations if ev.design is not None and ev.design.solver is not None})
+    """Solver and closed-loop step times per design (they differ on every run, so not in results.json)."""
+    out = {}
+    for ev in evaluations:
+        entry = dict(ev.timings)
+        if ev.design is not None and ev.design.solver is not None:
+            entry.update(solve_time=ev.design.solver.solve_time, build_time=ev.design.solver.build_time)
+        if entry:
+            out[ev.name] = entry
+    return jsonable(out)
 
 
 _DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative_pole_error", "eigenvector_condition",
@@ -77,8 +84,10 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
         "eigen": eigen_rows(ev.modal),
         "certificate": certificate_dict(design.certificate if design else None),
         "solver": solver_dict(design.solver if design else None),
-        "message": design.message if design else "",
+        "message": ev.reason,
     }
+    if ev.task:
+        out["task"] = [result.as_dict() for result in ev.task]
     if with_metrics:
         out["metrics"] = dict(ev.metrics)
     if design is not None:

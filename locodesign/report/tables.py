@@ -25,7 +25,12 @@ METRIC_LABELS = {
     "phase_margin_deg": ("phase margin", "deg"),
     "rigid_body_modes": ("rigid-body modes", ""),
     "max_force_violation": ("force limit exceeded by", "N"),
-    "median_solve_time_s": ("median solve time", "s"),
+    "max_constraint_violation": ("QP row violation (rate N, deflection m)", ""),
+    "recovered_steps": ("MPC steps recovered by a second solver", ""),
+    "fallback_steps": ("MPC steps on the shifted plan", ""),
+    "task_met": ("speed task met (1 = yes)", ""),
+    "time_to_band": ("speed task: time to the band", "s"),
+    "final_speed_error": ("speed task: final v1 - v_ref", "m/s"),
 }
 
 
@@ -72,7 +77,7 @@ def plain_table(header: list[str], rows: list[list[str]]) -> str:
 
 
 def metric_value(name: str, value: float | None) -> str:
-    if name == "rigid_body_modes":
+    if name in ("rigid_body_modes", "recovered_steps", "fallback_steps", "task_met"):
         return "-" if value is None else str(int(value))
     return fmt(value, 4)
 

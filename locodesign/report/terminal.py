@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from rich.table import Table
 
-from .document import certificate_text, metric_rows
+from .document import certificate_text
 from .tables import MODAL_HEADER, gain_text, modal_rows
 
 
@@ -25,6 +25,8 @@ def print_modal_tables(console, result, digits: int = 3) -> None:
             console.print(f"[bold]{title}[/]: {ev.status}" + (f": {ev.design.message}" if ev.design else ""))
             continue
         console.print(_modal(title, ev.modal, digits))
+        if ev.status != "ok" or ev.reason:
+            console.print(f"  status: {ev.status}" + (f": {ev.reason}" if ev.reason else ""), markup=False)
         console.print(f"  K = {gain_text(ev.K)}")
         console.print(f"  certificate: {certificate_text(ev.design)}")
 
@@ -32,19 +34,23 @@ def print_modal_tables(console, result, digits: int = 3) -> None:
 SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_time_v1": "Ts v1 s",
          "settling_time_deflection": "Ts defl s", "peak_deflection": "defl m", "peak_force": "F N",
          "control_energy": "F^2 dt", "gain_margin_db": "GM dB", "phase_margin_deg": "PM deg",
-         "rigid_body_modes": "rigid", "max_force_violation": "F over N", "median_solve_time_s": "solve s"}
+         "rigid_body_modes": "rigid", "max_force_violation": "F over N", "recovered_steps": "recov",
+         "fallback_steps": "plan", "task_met": "task", "time_to_band": "T band s"}
 
 
 def print_comparison(console, result) -> None:
-    """Modal tables, then one row per design (metrics of the impulse response)."""
+    """Modal tables, then one row per design (the metrics of the report's comparison table)."""
+    from .tables import metric_value
+
     print_modal_tables(console, result)
-    header, rows = metric_rows(result.evaluations)
     names = [m for m in SHORT if any(m in ev.metrics for ev in result.evaluations)]
-    t = Table(title="comparison: unit force impulse on the engine (2 % settling)", title_justify="left")
+    t = Table(title="comparison: unit force impulse on the engine (2 % settling); speed task: from rest to v_ref",
+              title_justify="left")
     t.add_column("design")
+    t.add_column("status")
     for m in names:
         t.add_column(SHORT[m], justify="right")
-    for j, ev in enumerate(result.evaluations):
-        cells = [row[j + 1] for row in rows] if ev.status == "ok" else [ev.status] + [""] * (len(rows) - 1)
-        t.add_row(ev.name, *cells)
+    for ev in result.evaluations:
+        cells = [metric_value(m, ev.metrics.get(m)) if ev.modal is not None else "" for m in names]
+        t.add_row(ev.name, ev.status, *cells)
     console.print(t)

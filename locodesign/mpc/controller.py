@@ -1,0 +1,141 @@
+"""One closed-loop run's controller: the QP solved each step, checked, and recovered when it fails.
+
+Recovery follows industrial MPC practice.  Each step tries the backend's
+solvers in turn -- the primary one, a cold retry where the primary keeps a
+warm start, then Clarabel -- and takes the first answer that passes the
+independent check (:func:`locodesign.mpc.backends.check`).  If none does, the
+step applies the *shifted plan*: the next move of the last accepted move
+sequence (its last move once the horizon is used up), clipped to the force
+and rate limits.  Only a start with no plan to fall back on stops the run,
+and then with every solver's words.
+
+The controller is mutable run state (warm starts, the disturbance estimate,
+the plan); the frozen design holds the :class:`~locodesign.mpc.policy.MpcPolicy`
+that makes a fresh one for every run.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .backends import check
+
+SHIFTED_PLAN = "shifted plan"
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """One sample: the applied move (N, one per powered unit; None if the run stops here),
+    the words of what produced it, which solver (or the shifted plan) it came from, the
+    iterations and seconds spent in solvers, and the checked violation of the QP's rows."""
+
+    F: np.ndarray | None
+    status: str
+    source: str
+    iterations: int
+    solve_time: float
+    violation: float
+    recovered: bool = False
+
+    @property
+    def ok(self) -> bool:
+        return self.F is not None
+
+    @property
+    def fallback(self) -> bool:
+        return self.source == SHIFTED_PLAN
+
+
+class MpcController:
+    """The MPC of a policy for one run (see the module doc).
+
+    Parameters
+    ----------
+    policy : MpcPolicy
+    solvers : list, optional
+        The attempts in order (default: the policy's backend chain); tests pass
+        a failing solver here to exercise the recovery.
+    """
+
+    def __init__(self, policy, solvers=None):
+        self.policy = policy
+        self.qp = policy.qp
+        self.solvers = list(solvers) if solvers is not None else policy.solver_chain()
+        for solver in self.solvers:
+            solver.reset()
+        self.observer = policy.new_observer()
+        self.F_prev = np.zeros(self.qp.n_inputs)
+        self._plan = None
+        self._plan_age = 0
+
+    def step(self, x) -> StepResult:
+        qp = self.qp
+        d = None if self.observer is None else self.observer.update(x)
+        theta = qp.theta(x, self.F_prev, d)
+        g = qp.G @ theta
+        lba, uba = qp.bounds(theta)
+        words, seconds, iterations, infeasible = [], 0.0, 0, False
+        for i, solver in enumerate(self.solvers):
+            attempt = solver.solve(theta, g, lba, uba)
+            seconds += attempt.seconds
+            iterations += attempt.iterations
+            infeasible = infeasible or attempt.infeasible
+            checked = check(qp, attempt, theta)
+            if checked.ok:
+                self._plan, self._plan_age = qp.plan @ checked.w, 0
+                status = checked.words if i == 0 else f"{checked.words} (after {'; '.join(words)})"
+                return self._apply(StepResult(checked.F, status, solver.label, iterations, seconds,
+                                              checked.violation, recovered=i > 0))
+            words.append(checked.words)
+        if self._plan is None:
+            reason = "no admissible move (infeasible)" if infeasible else "no solver found a move"
+            return StepResult(None, f"{reason}: {'; '.join(words)}", "", iterations, seconds, float("inf"))
+        return self._apply(StepResult(self._shifted_plan(), f"{SHIFTED_PLAN} ({'; '.join(words)})", SHIFTED_PLAN,
+                                      iterations, seconds, 0.0))
+
+    def _shifted_plan(self) -> np.ndarray:
+        """The next move of the last accepted sequence, inside the force and rate limits."""
+        m = self.qp.n_inputs
+        moves = self._plan.reshape(-1, m)
+        self._plan_age += 1
+        F = moves[min(self._plan_age, len(moves) - 1)]
+        s = self.policy.settings
+        if s.dF_max is not None:
+            F = np.clip(F, self.F_prev - s.dF_max, self.F_prev + s.dF_max)
+        return np.clip(F, s.F_min, s.F_max)
+
+    def _apply(self, result: StepResult) -> StepResult:
+        self.F_prev = np.asarray(result.F, dtype=float)
+        if self.observer is not None:
+            self.observer.applied(self.F_prev)
+        return result
+
+
+class ClippedLqrController:
+    """The baseline: the discrete LQR gain of the same model and weights, clipped to the force limits.
+
+    ``F = clip(F_ss - K (z - z_ss), F_min, F_max)``, with the same task
+    coordinates, sample time, weights and disturbance observer (so the same
+    offset-free target) as the MPC it is compared with.
+    """
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.observer = policy.new_observer()
+
+    def step(self, x) -> StepResult:
+        p = self.policy
+        task = p.task
+        start = time.perf_counter()
+        d = None if self.observer is None else self.observer.update(x)[0]
+        e = task.T @ np.asarray(x, dtype=float) - task.z_ss(d)
+        F = np.clip(task.F_ss(d) - p.K_task @ e, p.settings.F_min, p.settings.F_max)
+        elapsed = time.perf_counter() - start
+        if not np.all(np.isfinite(F)):
+            return StepResult(None, "NaN", "", 0, elapsed, float("inf"))
+        if self.observer is not None:
+            self.observer.applied(F)
+        return StepResult(F, "clipped", "clipped lqr", 0, elapsed, 0.0)
