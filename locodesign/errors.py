@@ -34,14 +34,31 @@ class ProblemError(LocodesignError, ValueError):
         super().__init__(self.one_line())
 
     def one_line(self) -> str:
-        """The message as ``file: key: what is wrong`` on one line."""
-        parts = [p for p in (self.file, self.key) if p]
-        text = " ".join(self.message.split())
-        return ": ".join(parts + [text])
+        """The message as ``file: key: what is wrong`` on one line of bounded length.
+
+        Every part may come from the user (a path, a TOML key, a value echoed in
+        the message), so each is put on one line and clipped.
+        """
+        from .limits import MAX_ERROR_CHARS
+
+        limits = ((self.file, 200), (self.key, 120), (self.message, MAX_ERROR_CHARS))
+        return ": ".join(clip(part, n) for part, n in limits if part)
 
     def in_file(self, file: str) -> "ProblemError":
         """The same error, attributed to ``file``."""
         return ProblemError(self.message, key=self.key, file=file)
+
+
+def clip(text, n: int) -> str:
+    """``text`` on one line (runs of whitespace become one space), at most ``n`` characters.
+
+    Examples
+    --------
+    >>> clip("a\\nb  c", 10), clip("x" * 20, 8)
+    ('a b c', 'xxxxx...')
+    """
+    text = " ".join(str(text).split())
+    return text if len(text) <= n else text[: max(0, n - 3)] + "..."
 
 
 class DesignError(LocodesignError):

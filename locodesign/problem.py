@@ -6,10 +6,19 @@ type or a non-physical value is refused with the file, the key path
 (``design[2].R``) and what was expected, as one :class:`ProblemError`.
 Checks that need the plant's size (the length of ``x0``, the shape of ``Q``,
 the number of poles) run after the plant is built, with the same kind of error.
+
+TOML has types and they are kept (pydantic's strict mode): a boolean is never
+a number, a string never a number or a boolean; an integer is accepted where
+a float is expected (``M1 = 50``).  Every float must be finite.  Sizes are
+capped (:mod:`locodesign.limits`) before any other check, so that a huge array
+is refused fast and no error line echoes it.
 """
 
 from __future__ import annotations
 
+import math
+import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,17 +27,21 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .errors import ProblemError
+from . import limits
+from .errors import ProblemError, clip
 from .plant import Plant
 from .uncertainty import Box, Interval
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
+Seed = Annotated[int, Field(ge=0)]          # numpy's generators take no negative seed
 Matrix = Union[float, list[float], list[list[float]]]
 
 
 class _Spec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True, strict=False)
+    # strict: TOML's types are kept (no bool or string becomes a number; an int is a float);
+    # allow_inf_nan=False: every float field, in every spec, is finite.
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
 # -- sections ---------------------------------------------------------------------
@@ -37,7 +50,7 @@ class PlantSpec(_Spec):
 
     M1: Positive | None = None
     M2: Positive | None = None
-    masses: list[Positive] | None = Field(None, min_length=1)
+    masses: list[Positive] | None = Field(None, min_length=1, max_length=limits.MAX_UNITS)
     k: Positive | list[Positive] = 5.0
     mu: NonNegative = 0.002
     g: Positive = 9.8
@@ -108,8 +121,13 @@ class SweepSpec(_Spec):
     mu: AxisSpec
     k: AxisSpec
     samples: Annotated[int, Field(ge=0)] = 0
-    seed: int = 0
+    seed: Seed = 0
     responses: bool = True
+
+    @property
+    def points(self) -> int:
+        """Grid points plus random samples."""
+        return self.mu.n * self.k.n + self.samples
 
 
 # -- designs ------------------------------------------------------------------------
@@ -155,7 +173,7 @@ class RobustPlaceSpec(_DesignBase, RegionKeys):
     objective: Literal["spectral-abscissa", "damping"] = "spectral-abscissa"
     max_gain: Positive | None = None
     starts: Annotated[int, Field(ge=1, le=64)] = 8
-    seed: int = 0
+    seed: Seed = 0
     robust: bool = True
 
 
@@ -193,7 +211,7 @@ class MpcSpec(_DesignBase):
     method: Literal["mpc"]
     backend: Literal["casadi", "cvxpy", "clipped-lqr"] = "casadi"
     dt: Positive = 0.1
-    horizon: Annotated[int, Field(ge=1, le=2000)] = 50
+    horizon: Annotated[int, Field(ge=1, le=limits.MAX_HORIZON)] = 50
     F_max: Positive
     dF_max: Positive | None = None
     deflection_max: Positive | None = None
@@ -267,24 +285,45 @@ def load_problem(path: str | Path) -> Problem:
     """
     path = str(path)
     try:
-        with open(path, "rb") as f:
-            data = tomllib.load(f)
-    except FileNotFoundError:
-        raise ProblemError("no such file") from None
-    except IsADirectoryError:
-        raise ProblemError("is a directory, expected a TOML problem file") from None
+        data = tomllib.loads(_read_text(path))
+    except ProblemError as e:
+        raise e.in_file(path) from None
     except tomllib.TOMLDecodeError as e:
         raise ProblemError(f"not valid TOML: {e}", file=path) from None
-    except OSError as e:
-        raise ProblemError(f"cannot read: {e.strerror}", file=path) from None
+    except RecursionError:
+        raise ProblemError("not valid TOML: nested too deeply", file=path) from None
     try:
         return problem_from_dict(data, path)
     except ProblemError as e:
         raise e.in_file(path) from None
 
 
+def _read_text(path: str) -> str:
+    """The file's text: a regular UTF-8 file of at most ``MAX_FILE_BYTES``."""
+    try:
+        if os.path.isdir(path):
+            raise ProblemError("is a directory, expected a TOML problem file")
+        if os.path.exists(path) and not os.path.isfile(path):   # a FIFO or a device: never opened
+            raise ProblemError("is not a regular file, expected a TOML problem file")
+        with open(path, "rb") as f:
+            raw = f.read(limits.MAX_FILE_BYTES + 1)
+    except FileNotFoundError:
+        raise ProblemError("no such file") from None
+    except OSError as e:
+        raise ProblemError(f"cannot read: {e.strerror}") from None
+    if len(raw) > limits.MAX_FILE_BYTES:
+        raise ProblemError(f"is larger than {limits.MAX_FILE_BYTES} bytes, the most a problem file may have")
+    try:
+        return raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ProblemError(f"not a text file: byte {e.start} is not UTF-8 (TOML files are UTF-8)") from None
+
+
 def problem_from_dict(data: dict, path: str | None = None) -> Problem:
     """Validate an already-parsed problem (the same checks as :func:`load_problem`)."""
+    if not isinstance(data, dict):
+        raise ProblemError(f"expected a table of sections, got {type(data).__name__}")
+    _check_sizes(data, "")
     try:
         spec = ProblemSpec.model_validate(data)
     except ValidationError as e:
@@ -295,7 +334,41 @@ def problem_from_dict(data: dict, path: str | None = None) -> Problem:
         raise ProblemError(e.message, key=e.key or "plant") from None
     box = spec.uncertainty.build() if spec.uncertainty else None
     _check_against_plant(spec, plant)
+    _check_run_sizes(spec)
     return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path)
+
+
+def _check_sizes(value, key: str) -> None:
+    """Refuse any array or string beyond the caps, before pydantic sees (and echoes) it."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _check_sizes(v, f"{key}.{k}" if key else str(k))
+    elif isinstance(value, list):
+        cap = limits.MAX_DESIGNS if key == "design" else limits.MAX_LIST_LENGTH
+        if len(value) > cap:
+            raise ProblemError(f"has {len(value)} entries, more than the {cap} allowed", key=key)
+        for i, v in enumerate(value):
+            _check_sizes(v, f"{key}[{i}]")
+    elif isinstance(value, str) and len(value) > limits.MAX_TEXT_LENGTH:
+        raise ProblemError(f"is {len(value)} characters long, more than the {limits.MAX_TEXT_LENGTH} allowed",
+                           key=key)
+
+
+def _check_run_sizes(spec: ProblemSpec) -> None:
+    """Caps on the samples and steps that the run settings ask for (see :mod:`locodesign.limits`)."""
+    sim = spec.simulation
+    if sim.dt is not None and sim.t_final / sim.dt > limits.MAX_RESPONSE_SAMPLES:
+        raise ProblemError(f"t_final / dt = {sim.t_final / sim.dt:.3g} samples, more than the "
+                           f"{limits.MAX_RESPONSE_SAMPLES} a response may have", key="simulation.dt")
+    for i, d in enumerate(spec.design):
+        dt = getattr(d, "dt", None) if d.method == "mpc" else None
+        if dt is not None and sim.t_final / dt > limits.MAX_CLOSED_LOOP_STEPS:
+            raise ProblemError(f"simulation.t_final / dt = {sim.t_final / dt:.3g} steps, more than the "
+                               f"{limits.MAX_CLOSED_LOOP_STEPS} a closed-loop run may have", key=f"design[{i}].dt")
+    if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
+        sw = spec.sweep
+        raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "
+                           f"{limits.MAX_SWEEP_POINTS} a sweep may have", key="sweep")
 
 
 def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
@@ -351,7 +424,17 @@ def weight_matrix(value, size: int, key: str, positive: bool) -> np.ndarray:
 
     ``positive`` asks for positive definite (R); otherwise positive semidefinite (Q).
     """
-    W = np.asarray(value, dtype=float)
+    if isinstance(value, list) and value and isinstance(value[0], list):
+        for i, row in enumerate(value):   # a ragged matrix: name the row, before numpy refuses it
+            if not isinstance(row, list) or len(row) != len(value[0]):
+                raise ProblemError(f"row {i} has {len(row) if isinstance(row, list) else 1} entries, row 0 has "
+                                   f"{len(value[0])}: a matrix needs rows of equal length", key=key)
+    try:
+        W = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ProblemError("expected a number, a list (the diagonal) or a list of equal rows", key=key) from None
+    if not np.all(np.isfinite(W)):
+        raise ProblemError("every entry must be finite", key=key)
     if W.ndim == 0:
         W = W * np.eye(size)
     elif W.ndim == 1:
@@ -376,24 +459,35 @@ def parse_poles(values, n_states: int, n_inputs: int, key: str = "poles") -> np.
     Raises
     ------
     ProblemError
-        Wrong count, a complex pole without its conjugate, or a pole repeated
-        more than ``n_inputs`` (rank B) times.
+        Wrong count, a pole that is not finite or larger than
+        ``MAX_POLE_MAGNITUDE``, a complex pole without its conjugate, or a
+        pole repeated more than ``n_inputs`` (rank B) times.
     """
     poles = []
     for i, v in enumerate(values):
         try:
-            poles.append(complex(v.replace(" ", "").replace("i", "j")) if isinstance(v, str) else complex(v))
-        except ValueError:
-            raise ProblemError(f"entry {i} ({v!r}) is not a number or a complex like '-0.3+0.4j'", key=key) from None
-    poles = np.array(poles)
+            p = complex(v.replace(" ", "").replace("i", "j")) if isinstance(v, str) else complex(v)
+        except (TypeError, ValueError):
+            raise ProblemError(f"entry {i} ({clip(repr(v), 40)}) is not a number or a complex like '-0.3+0.4j'",
+                               key=key) from None
+        if not (math.isfinite(p.real) and math.isfinite(p.imag)):
+            raise ProblemError(f"entry {i} ({clip(repr(v), 40)}) is not finite", key=key)
+        if abs(p) > limits.MAX_POLE_MAGNITUDE:
+            raise ProblemError(f"entry {i} has |s| = {abs(p):.3g} 1/s, more than the {limits.MAX_POLE_MAGNITUDE:g} "
+                               "allowed", key=key)
+        poles.append(p)
+    poles = np.array(poles, dtype=complex)
     if len(poles) != n_states:
         raise ProblemError(f"has {len(poles)} poles, expected {n_states} (one per state)", key=key)
-    scale = max(1.0, np.abs(poles).max())
+
+    def same(a, b):   # equal to roundoff of their own size, not of the largest pole's
+        return np.abs(a - b) <= 1e-12 * np.maximum(1.0, np.maximum(np.abs(a), np.abs(b)))
+
     for p in poles[np.abs(poles.imag) > 0]:
-        if not np.any(np.abs(poles - np.conj(p)) <= 1e-12 * scale):
+        if not np.any(same(poles, np.conj(p))):
             raise ProblemError(f"complex pole {p} has no conjugate {np.conj(p)}", key=key)
     for p in poles:
-        count = int(np.sum(np.abs(poles - p) <= 1e-12 * scale))
+        count = int(np.sum(same(poles, p)))
         if count > n_inputs:
             raise ProblemError(f"pole {p} repeated {count} times; at most rank(B) = {n_inputs} allowed", key=key)
     return poles
@@ -405,12 +499,16 @@ _SECTION_SPECS = {"plant": PlantSpec, "uncertainty": UncertaintySpec, "simulatio
 
 
 def _first_error(error: ValidationError, data: dict) -> ProblemError:
-    """The first pydantic error as one ``key: what is wrong`` line."""
-    err = error.errors()[0]
-    loc = list(err["loc"])
-    # A discriminated union puts the method tag into the path: drop it.
-    if len(loc) >= 3 and loc[0] == "design" and isinstance(loc[1], int) and loc[2] in _SPEC_OF_METHOD:
-        del loc[2]
+    """The first pydantic error as one ``key: what is wrong`` line.
+
+    A union (``Q`` a number, a list or a matrix) reports one error per member;
+    the one that got deepest into the value says most (``Q[0]`` is not finite).
+    """
+    errors = error.errors()
+    first = _key_path(_without_method(errors[0]["loc"]))
+    same_key = [e for e in errors if _key_path(_without_method(e["loc"])).startswith(first)]
+    err = max(same_key, key=lambda e: len(_key_path(_without_method(e["loc"]))))
+    loc = _without_method(err["loc"])
     key = _key_path(loc)
     kind = err["type"]
     if kind == "extra_forbidden":
@@ -424,9 +522,34 @@ def _first_error(error: ValidationError, data: dict) -> ProblemError:
         msg = "missing (required)"
     else:
         text = err["msg"].removeprefix("Value error, ")
-        msg = f"{text[0].lower()}{text[1:]}, got {err['input']!r}" if "input" in err and not isinstance(
+        msg = f"{text[0].lower()}{text[1:]}, got {_shown(err['input'])}" if "input" in err and not isinstance(
             err["input"], dict) else text
     return ProblemError(msg, key=key)
+
+
+def _without_method(loc) -> list:
+    """A discriminated union puts the method tag into the path (``design.0.lqr.Q``): drop it."""
+    loc = list(loc)
+    if len(loc) >= 3 and loc[0] == "design" and isinstance(loc[1], int) and loc[2] in _SPEC_OF_METHOD:
+        del loc[2]
+    return loc
+
+
+def _shown(value) -> str:
+    """A value as an error line echoes it, in TOML's words and at most a few dozen characters."""
+    if isinstance(value, bool):
+        return f"{str(value).lower()} (a boolean)"
+    if isinstance(value, str):
+        return f"{clip(repr(value), 40)} (a string)"
+    if isinstance(value, list):
+        return f"an array of {len(value)}: {clip(repr(value), 40)}"
+    return clip(repr(value), 40)
+
+
+# pydantic names the member of a union in the error path ("float", "list[float]",
+# "constrained-float", "literal['max-damping']"); those are types, not keys.
+_TYPE_TAG = re.compile(r"^(float|int|str|bool|none|constrained-\w+|function-\w+|(list|dict|literal|nullable|union|"
+                       r"tagged-union)\[.*\])$")
 
 
 def _key_path(loc) -> str:
@@ -434,8 +557,7 @@ def _key_path(loc) -> str:
     for part in loc:
         if isinstance(part, int):
             out += f"[{part}]"
-        elif part in ("float", "int", "str", "list[float]", "list[list[float]]", "literal['max-damping']",
-                      "bool", "dict[str,annotated]"):
+        elif _TYPE_TAG.match(str(part)):
             continue
         else:
             out += ("." if out else "") + str(part)

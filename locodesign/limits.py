@@ -1,0 +1,38 @@
+"""Caps on every size a problem file or the command line can make large.
+
+Each cap bounds memory or time before any work starts: input beyond it is
+refused as bad input (exit 2) with the key and the cap named.  Sizes that
+locodesign chooses itself (the sample grids of responses and metrics) are
+bounded by the caps at the end of this module whatever the poles are.  The
+caps are listed in docs/usage.md ("Limits"); change them here only.
+"""
+
+from __future__ import annotations
+
+# -- the problem file -----------------------------------------------------------------
+MAX_FILE_BYTES = 1 << 20          # a problem file (the largest shipped one has 4 KB)
+MAX_LIST_LENGTH = 1000            # entries of any array in a problem file
+MAX_TEXT_LENGTH = 500             # characters of any string (design names, outputs, poles)
+MAX_DESIGNS = 100                 # [[design]] entries
+MAX_UNITS = 100                   # units of a train (200 states; bench/designs.py goes that far)
+MAX_POLE_MAGNITUDE = 1e6          # |s| of a requested pole, 1/s
+
+# -- runs ---------------------------------------------------------------------------------
+MAX_RESPONSE_SAMPLES = 20_000     # plotted samples of a response; t_final / [simulation] dt
+MAX_CLOSED_LOOP_STEPS = 10_000    # t_final / dt of an MPC design's closed-loop run
+MAX_HORIZON = 500                 # MPC prediction horizon, samples
+
+# -- sweeps -------------------------------------------------------------------------------
+MAX_SWEEP_POINTS = 1_000_000      # grid + samples: modal metrics only (about 1 s per 10^6 points)
+MAX_RESPONSE_SWEEP_POINTS = 20_000   # grid + samples when responses = true (about 2 ms per point)
+MAX_CLOSED_LOOP_SWEEP_POINTS = 2_000  # grid + samples of an MPC design (three closed-loop runs each)
+
+# -- sizes locodesign picks itself -----------------------------------------------------------
+MAX_METRIC_SAMPLES = 400_000      # samples of the metric horizon (fewer for large trains, below)
+METRIC_SAMPLE_VALUES = 20_000_000  # samples x states of the metric grid (160 MB of float64)
+MAX_ERROR_CHARS = 300             # characters of the message of one ``error:`` line
+
+
+def metric_samples(n_states: int) -> int:
+    """Samples of the metric grid for a model with ``n_states`` states (bounded in memory)."""
+    return max(1000, min(MAX_METRIC_SAMPLES, METRIC_SAMPLE_VALUES // max(1, n_states)))
