@@ -3,27 +3,50 @@
 Exit status: 0 done; 1 done, but a design was infeasible or failed (its
 status is in the output); 2 bad input, with one line on stderr starting
 ``error:`` that names the file, the key and what is wrong.  Output
-directories are written completely or not at all: files go to a temporary
-directory first and are moved into place at the end.
+directories are checked before any work and written completely or not at
+all (:mod:`locodesign.output`).  Numerical warnings are not printed: what
+they mean (a nan, an overflow) ends up in a design's status and message.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import shutil
+import math
 import sys
-import tempfile
-from pathlib import Path
+import warnings
 
-from .errors import ProblemError
+from . import limits
+from .errors import ProblemError, clip
+from .output import publish
 
 EXIT_OK, EXIT_DESIGN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_INTERNAL = 70   # a bug (BSD's EX_SOFTWARE): one line too, but never mistaken for bad input
 
 
 class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse's own errors are bad input too: one line, status 2
         raise ProblemError(message, key=self.prog.split()[-1])
+
+
+def _digits(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= 17:
+        raise argparse.ArgumentTypeError(f"must be 1 to 17 significant digits, got {value}")
+    return value
+
+
+def _positive_finite(text: str) -> float:
+    value = float(text)
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {clip(text, 40)}")
+    return value
+
+
+def _workers(text: str) -> int:
+    value = int(text)
+    if not 1 <= value <= limits.MAX_WORKERS:
+        raise argparse.ArgumentTypeError(f"must be 1 to {limits.MAX_WORKERS}, got {value}")
+    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("problem")
     p.add_argument("--design", action="append", help="only this design (repeatable)")
     p.add_argument("--json", action="store_true", help="print results.json-style objects instead of tables")
-    p.add_argument("--digits", type=int, default=3, help="significant digits (default 3, as the paper)")
+    p.add_argument("--digits", type=_digits, default=3, help="significant digits, 1 to 17 (default 3, as the paper)")
 
     p = sub.add_parser("compare", help="design, evaluate and report every design of a problem")
     p.add_argument("problem")
@@ -45,28 +68,37 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("problem")
     p.add_argument("--design", help="the MPC design (default: the first)")
     p.add_argument("--json", dest="json_file", help="write the closed-loop run to this file")
-    p.add_argument("--mu", type=float, help="simulate on a plant with this mu (model mismatch)")
-    p.add_argument("--k", type=float, help="simulate on a plant with this k (model mismatch)")
+    p.add_argument("--mu", type=_positive_finite, help="simulate on a plant with this mu (model mismatch)")
+    p.add_argument("--k", type=_positive_finite, help="simulate on a plant with this k (model mismatch)")
 
     p = sub.add_parser("sweep", help="robustness sweep of every design over the [sweep] grid of mu and k")
     p.add_argument("problem")
     p.add_argument("--out", required=True)
     p.add_argument("--design", action="append")
-    p.add_argument("--workers", type=int, default=None, help="local worker processes (default: the cores)")
-    p.add_argument("--scheduler", help="address of a running Dask scheduler")
+    p.add_argument("--workers", type=_workers, default=None, help="local worker processes (default: the cores)")
+    p.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://host:port")
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; returns the exit status (see the module doc)."""
+    import numpy as np
+
     try:
-        args = build_parser().parse_args(argv)
-        return _COMMANDS[args.command](args)
+        with warnings.catch_warnings(), np.errstate(all="ignore"):
+            warnings.simplefilter("ignore")
+            args = build_parser().parse_args(argv)
+            return _COMMANDS[args.command](args)
     except ProblemError as e:
         print(f"error: {e.one_line()}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # noqa: BLE001 - a bug still gets one line, not a traceback
+        print(f"error: internal error, please report it: {clip(f'{type(e).__name__}: {e}', limits.MAX_ERROR_CHARS)}",
+              file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 def _load(path: str):
@@ -107,17 +139,20 @@ def cmd_compare(args) -> int:
     from .runner import run_problem
     from .report.write import write_compare
 
-    problem = _load(args.problem)
     console = _console()
-    with console.status("designing") as status:
-        result = run_problem(problem, args.design, on_design=status.update)
-        robustness = []
-        if problem.sweep is not None:
-            from .sweep import robustness_summary
+    with publish(args.out) as tmp:   # --out is checked here, before any work
+        problem = _load(args.problem)
+        if args.design:
+            for name in args.design:
+                problem.design_spec(name)
+        with console.status("designing") as status:
+            result = run_problem(problem, args.design, on_design=status.update)
+            robustness = []
+            if problem.sweep is not None:
+                from .sweep import robustness_summary
 
-            status.update("robustness over the [sweep] grid")
-            robustness = robustness_summary(problem, result.evaluations)
-    with publish(args.out) as tmp:
+                status.update("robustness over the [sweep] grid")
+                robustness = robustness_summary(problem, result.evaluations)
         written = write_compare(result, tmp, robustness=robustness)
     print_comparison(console, result)
     console.print(f"wrote {', '.join(written)} to {args.out}")
@@ -131,38 +166,14 @@ def cmd_mpc(args) -> int:
 
 
 def cmd_sweep(args) -> int:
+    from .output import check_out
     from .sweep_cli import run_sweep_command
 
+    check_out(args.out)   # before any work; run_sweep_command publishes into it
     return run_sweep_command(args, _load(args.problem), _console())
 
 
 _COMMANDS = {"eig": cmd_eig, "compare": cmd_compare, "mpc": cmd_mpc, "sweep": cmd_sweep}
-
-
-class publish:
-    """Context manager: a temporary directory whose files move into ``out`` on success only."""
-
-    def __init__(self, out: str):
-        self.out = Path(out)
-
-    def __enter__(self) -> Path:
-        if self.out.exists() and not self.out.is_dir():
-            raise ProblemError("exists and is not a directory", key="--out", file=str(self.out))
-        parent = self.out.resolve().parent
-        try:
-            parent.mkdir(parents=True, exist_ok=True)
-            self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name}.", dir=parent))
-        except OSError as e:
-            raise ProblemError(f"cannot write there: {e.strerror}", key="--out", file=str(self.out)) from None
-        return self.tmp
-
-    def __exit__(self, exc_type, exc, tb):
-        if exc_type is None:
-            self.out.mkdir(exist_ok=True)
-            for f in sorted(self.tmp.iterdir()):
-                os.replace(f, self.out / f.name)
-        shutil.rmtree(self.tmp, ignore_errors=True)
-        return False
 
 
 if __name__ == "__main__":

@@ -26,6 +26,7 @@ MAX_HORIZON = 500                 # MPC prediction horizon, samples
 MAX_SWEEP_POINTS = 1_000_000      # grid + samples: modal metrics only (about 1 s per 10^6 points)
 MAX_RESPONSE_SWEEP_POINTS = 20_000   # grid + samples when responses = true (about 2 ms per point)
 MAX_CLOSED_LOOP_SWEEP_POINTS = 2_000  # grid + samples of an MPC design (three closed-loop runs each)
+MAX_WORKERS = 64                  # --workers: local worker processes
 
 # -- sizes locodesign picks itself -----------------------------------------------------------
 MAX_METRIC_SAMPLES = 400_000      # samples of the metric horizon (fewer for large trains, below)

@@ -58,7 +58,7 @@ def run_sweep_command(args, problem, console) -> int:
     from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
 
-    from .cli import publish
+    from .output import publish
     from .errors import ProblemError
     from .sweep import run_sweep
 
