@@ -1,4 +1,9 @@
-"""report.md and a self-contained report.html (figures embedded as data URIs)."""
+"""report.md and a self-contained report.html (figures embedded as data URIs).
+
+Text from the problem file is escaped (:mod:`.text`) wherever it enters the
+Markdown, and the HTML writer embeds only the figure files it is handed: it
+never reads a path out of the Markdown text.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +14,7 @@ from pathlib import Path
 
 from ..plant import Plant
 from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_rows)
+from .text import markdown_text
 
 
 def plant_rows(plant: Plant) -> list[list[str]]:
@@ -23,7 +29,7 @@ def plant_rows(plant: Plant) -> list[list[str]]:
 
 def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
     names = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in evaluations)]
-    header = ["metric"] + [ev.name for ev in evaluations]
+    header = ["metric"] + [markdown_text(ev.name) for ev in evaluations]
     rows = []
     for m in names:
         label, unit = METRIC_LABELS[m]
@@ -41,8 +47,18 @@ def certificate_text(design) -> str:
 
 
 def markdown_report(result, figures: dict[str, str], extra_sections: list[str] = ()) -> str:
+    """report.md: :func:`markdown_body` and the figures (``title -> file name``) as images."""
+    out = [markdown_body(result, extra_sections), "## Figures", ""]
+    for title, name in figures.items():
+        out += [f"### {markdown_text(title)}", "", f"![{markdown_text(title)}]({name})", ""]
+    return "\n".join(out)
+
+
+def markdown_body(result, extra_sections: list[str] = ()) -> str:
+    """Everything of the report but the figures, as Markdown; problem-file text escaped."""
     problem = result.problem
-    out = [f"# locodesign report: {Path(problem.path).name if problem.path else 'problem'}", "",
+    title = markdown_text(Path(problem.path).name) if problem.path else "problem"
+    out = [f"# locodesign report: {title}", "",
            "Feedback convention: u = -K x. State x = [" + ", ".join(problem.plant.state_names) + "].", "",
            "## Plant", "", markdown_table(["parameter", "value"], plant_rows(problem.plant)), ""]
     if problem.box is not None:
@@ -52,27 +68,54 @@ def markdown_report(result, figures: dict[str, str], extra_sections: list[str] =
     header, rows = metric_rows(result.evaluations)
     out += ["## Comparison", "", markdown_table(header, rows), ""]
     for ev in result.evaluations:
-        out += [f"## {ev.name} ({ev.method})", "", f"Status: **{ev.status}**"
-                + (f": {ev.design.message}" if ev.design and ev.design.message else ""), ""]
+        out += [f"## {markdown_text(ev.name)} ({ev.method})", "", f"Status: **{ev.status}**"
+                + (f": {markdown_text(ev.design.message)}" if ev.design and ev.design.message else ""), ""]
         if ev.K is not None:
             out += [f"K = {gain_text(ev.K)}", ""]
         if ev.design and ev.design.solver:
             s = ev.design.solver
-            out += [f"Solver: {s.name}, status {s.status!r}"
+            out += [f"Solver: {markdown_text(s.name)}, status {markdown_text(repr(s.status))}"
                     + (f", {s.iterations} iterations" if s.iterations is not None else "")
                     + (f", {s.solve_time * 1e3:.3g} ms" if s.solve_time else ""), ""]
-        out += [f"Certificate: {certificate_text(ev.design)}", ""]
+        out += [f"Certificate: {markdown_text(certificate_text(ev.design))}", ""]
         if ev.modal is not None:
             out += [markdown_table(MODAL_HEADER, modal_rows(ev.modal)), ""]
     out += list(extra_sections)
-    out += ["## Figures", ""]
-    for title, name in figures.items():
-        out += [f"### {title}", "", f"![{title}]({name})", ""]
     return "\n".join(out)
 
 
-def html_report(markdown: str, out_dir: Path) -> str:
-    """A small markdown-to-HTML rendering of our own reports, figures inlined."""
+_ESCAPED = re.compile(r"\\([!-/:-@\[-`{-~])")   # a backslash before ASCII punctuation
+
+
+def _inline(text: str) -> str:
+    """One line of our Markdown as HTML: backslash escapes become the literal
+    character, ``**bold**`` becomes strong, everything else is escaped text."""
+    parts = _ESCAPED.split(text)   # [plain, escaped char, plain, escaped char, ...]
+    out = []
+    for i, part in enumerate(parts):
+        if i % 2:
+            out.append(html.escape(part))
+        else:
+            out.append(re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", html.escape(part)))
+    return "".join(out)
+
+
+def html_report(markdown: str, figures: dict[str, Path] | None = None) -> str:
+    """A small Markdown-to-HTML rendering of :func:`markdown_body`, then the figures inlined.
+
+    Parameters
+    ----------
+    markdown : str
+        Our own Markdown (headings, paragraphs, ``**bold**``, pipe tables).
+        Image syntax in it is text: nothing is read from a path written there.
+    figures : dict, optional
+        ``title -> path`` of the figure files this run wrote; only these are embedded.
+
+    Returns
+    -------
+    str
+        A self-contained HTML document.
+    """
     body = []
     lines = markdown.split("\n")
     i = 0
@@ -83,25 +126,24 @@ def html_report(markdown: str, out_dir: Path) -> str:
             while i < len(lines) and lines[i].startswith("|"):
                 block.append(lines[i])
                 i += 1
-            cells = [[html.escape(c.strip().replace("\\|", "|")) for c in re.split(r"(?<!\\)\|", row.strip()[1:-1])]
-                     for row in block]
+            cells = [[_inline(c.strip()) for c in re.split(r"(?<!\\)\|", row.strip()[1:-1])] for row in block]
             head, rows = cells[0], cells[2:]
             body.append("<table><thead><tr>" + "".join(f"<th>{c}</th>" for c in head) + "</tr></thead><tbody>"
                         + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
                         + "</tbody></table>")
             continue
-        m = re.match(r"!\[(.*)\]\((.*)\)", line)
-        if m:
-            data = base64.b64encode((out_dir / m.group(2)).read_bytes()).decode()
-            body.append(f'<img alt="{html.escape(m.group(1))}" src="data:image/png;base64,{data}">')
-        elif line.startswith("#"):
-            level = len(line) - len(line.lstrip("#"))
-            body.append(f"<h{level}>{html.escape(line[level:].strip())}</h{level}>")
+        if line.startswith("#"):
+            level = min(6, len(line) - len(line.lstrip("#")))
+            body.append(f"<h{level}>{_inline(line.lstrip('#').strip())}</h{level}>")
         elif line.strip():
-            text = html.escape(line)
-            text = re.sub(r"\*\*(.+?)\*\*", r"<strong>\1</strong>", text)
-            body.append(f"<p>{text}</p>")
+            body.append(f"<p>{_inline(line)}</p>")
         i += 1
+    if figures:
+        body.append("<h2>Figures</h2>")
+        for title, path in figures.items():
+            data = base64.b64encode(Path(path).read_bytes()).decode()
+            body += [f"<h3>{html.escape(title)}</h3>",
+                     f'<img alt="{html.escape(title, quote=True)}" src="data:image/png;base64,{data}">']
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}"
              "table{border-collapse:collapse;margin:1em 0;font-size:0.9em}"
              "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}th{background:#f3f3f3}"

@@ -1,7 +1,8 @@
 """Matplotlib figures of evaluations (the paper's Figs. 2-7 and more).
 
 Every function takes evaluations and a path, draws with the non-interactive
-Agg backend and returns the path; nothing here solves anything.
+Agg backend and returns the path; nothing here solves anything.  Design names
+go through :func:`~locodesign.report.text.plot_label` (no mathtext, one line).
 """
 
 from __future__ import annotations
@@ -9,6 +10,8 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+
+from .text import plot_label
 
 
 def _plt():
@@ -47,9 +50,9 @@ def response_figure(evaluations, kind: str, path, title: str | None = None) -> P
         r = ev.responses.get(kind)
         if r is None:
             continue
-        axes[0].plot(r.t, r.v1, label=ev.name)
-        axes[1].plot(r.t, r.deflection, label=ev.name)
-        axes[2].plot(r.t, r.F[:, 0] if r.F.ndim == 2 else r.F, label=ev.name,
+        axes[0].plot(r.t, r.v1, label=plot_label(ev.name))
+        axes[1].plot(r.t, r.deflection, label=plot_label(ev.name))
+        axes[2].plot(r.t, r.F[:, 0] if r.F.ndim == 2 else r.F, label=plot_label(ev.name),
                      drawstyle="steps-post" if ev.method == "mpc" else "default")
     for ax, label in zip(axes, ("v1 (m/s)", "x1 - x2 (m)", "F (N)")):
         ax.set_ylabel(label)
@@ -60,10 +63,15 @@ def response_figure(evaluations, kind: str, path, title: str | None = None) -> P
     return _save(fig, path)
 
 
-def per_design_figure(evaluations, kind: str, path, title: str) -> Path:
-    """One row per design: its force F and its coupler deflection for one response kind."""
+def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
+    """One row per design: its force F and its coupler deflection for one response kind.
+
+    Returns ``None`` (and writes nothing) when no design has that response.
+    """
     plt = _plt()
     rows = [ev for ev in evaluations if ev.responses.get(kind) is not None]
+    if not rows:
+        return None
     limited = False
     fig, axes = plt.subplots(len(rows), 2, figsize=(10, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False)
     for (ax_f, ax_d), ev in zip(axes, rows):
@@ -76,7 +84,7 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path:
             for sign in (1, -1):
                 ax_f.axhline(sign * limit, color="r", lw=0.8, ls="--")
         ax_d.plot(r.t, r.deflection)
-        ax_f.set_ylabel(f"{ev.name}\nF (N)", fontsize=8)
+        ax_f.set_ylabel(f"{plot_label(ev.name)}\nF (N)", fontsize=8)
         ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)
         for ax in (ax_f, ax_d):
             ax.grid(True, alpha=0.3)
@@ -97,8 +105,8 @@ def bode_figure(evaluations, path, title: str = "Bode: force on the engine to v1
         f = ev.frequency
         if f is None:
             continue
-        ax_m.semilogx(f.omega, 20 * np.log10(np.abs(f.to_v1)), label=ev.name)
-        ax_p.semilogx(f.omega, np.degrees(np.unwrap(np.angle(f.to_v1))), label=ev.name)
+        ax_m.semilogx(f.omega, 20 * np.log10(np.abs(f.to_v1)), label=plot_label(ev.name))
+        ax_p.semilogx(f.omega, np.degrees(np.unwrap(np.angle(f.to_v1))), label=plot_label(ev.name))
     ax_m.set_ylabel("magnitude (dB)")
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("frequency (rad/s)")
@@ -122,7 +130,7 @@ def root_locus_figure(evaluations, path) -> Path:
         if ev.method == "output-feedback" and ev.modal is not None:
             gain = ev.design.details.get("gain")
             ax.plot(ev.modal.poles.real, ev.modal.poles.imag, "o", mfc="none", ms=9,
-                    label=f"{ev.name} (g = {gain:.4g})")
+                    label=f"{plot_label(ev.name)} (g = {gain:.4g})")
     return _s_plane(fig, ax, "Root locus of the output loop u = -g v1", path)
 
 
@@ -135,7 +143,7 @@ def pole_map_figure(evaluations, path) -> Path:
         if ev.modal is None:
             continue
         ax.plot(ev.modal.poles.real, ev.modal.poles.imag, markers[i % len(markers)], mfc="none", ms=8,
-                label=ev.name)
+                label=plot_label(ev.name))
     return _s_plane(fig, ax, "Closed-loop poles", path)
 
 

@@ -1,4 +1,8 @@
-"""Tables printed to the terminal with rich (the same rows as report.md)."""
+"""Tables printed to the terminal with rich (the same rows as report.md).
+
+Names and messages are escaped for rich's markup (:func:`~.text.console_text`);
+a design that is not ok is printed with its status and its reason.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,7 @@ from rich.table import Table
 
 from .document import certificate_text, metric_rows
 from .tables import MODAL_HEADER, gain_text, modal_rows
+from .text import console_text
 
 
 def _modal(title: str, table, digits: int = 3) -> Table:
@@ -20,13 +25,16 @@ def _modal(title: str, table, digits: int = 3) -> Table:
 def print_modal_tables(console, result, digits: int = 3) -> None:
     console.print(_modal("open loop", result.open_loop.modal, digits))
     for ev in result.evaluations:
-        title = f"{ev.name} ({ev.method})"
+        title = f"{console_text(ev.name)} ({ev.method})"
+        message = ev.design.message if ev.design and ev.design.message else ""
         if ev.modal is None:
-            console.print(f"[bold]{title}[/]: {ev.status}" + (f": {ev.design.message}" if ev.design else ""))
+            console.print(f"[bold]{title}[/]: {ev.status}" + (f": {console_text(message)}" if message else ""))
             continue
         console.print(_modal(title, ev.modal, digits))
+        if ev.status != "ok":
+            console.print(f"  status: {ev.status}" + (f": {console_text(message)}" if message else ""))
         console.print(f"  K = {gain_text(ev.K)}")
-        console.print(f"  certificate: {certificate_text(ev.design)}")
+        console.print(f"  certificate: {console_text(certificate_text(ev.design))}")
 
 
 SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_time_v1": "Ts v1 s",
@@ -46,5 +54,5 @@ def print_comparison(console, result) -> None:
         t.add_column(SHORT[m], justify="right")
     for j, ev in enumerate(result.evaluations):
         cells = [row[j + 1] for row in rows] if ev.status == "ok" else [ev.status] + [""] * (len(rows) - 1)
-        t.add_row(ev.name, *cells)
+        t.add_row(console_text(ev.name), *cells)
     console.print(t)
