@@ -136,16 +136,17 @@ class Design:
     def modal_table(self, plant: Plant | None = None):
         """The modal table of ``A - B K`` on ``plant`` (``A`` for the open loop);
         ``None`` for a design that is not ok or has no gain."""
-        from .modal import modal_table, rigid_tolerance
+        from .modal import matrix_modal_table, modal_table, rigid_modes, rigid_tolerance
 
         if self.status != "ok" or (self.K is None and self.method != "open-loop"):
             return None
         if self.dt is not None:
             Ad, Bd = (plant or self.plant).discretize(self.dt)
-            z = np.linalg.eigvals(Ad - Bd @ self.K)
-            return modal_table(z, dt=self.dt, tol=rigid_tolerance((plant or self.plant).A))
-        A = self.closed_loop_A(plant)
-        return modal_table(np.linalg.eigvals(A), tol=rigid_tolerance(A))
+            Acl_d = Ad - Bd @ self.K
+            # A rigid-body mode of the sampled loop is an exact z = 1.
+            return modal_table(np.linalg.eigvals(Acl_d), dt=self.dt, tol=rigid_tolerance((plant or self.plant).A),
+                               rigid=rigid_modes(Acl_d - np.eye(len(Acl_d))))
+        return matrix_modal_table(self.closed_loop_A(plant))
 
     def closed_loop(self, output: str = "v1"):
         """The closed loop from a force disturbance on the powered units to ``output``,

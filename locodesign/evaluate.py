@@ -14,6 +14,14 @@ meaningful with the rigid-body mode:
   is reported as ``rigid_body_modes``);
 - control energy ``int F^2 dt`` is integrated exactly (Van Loan).
 
+Sample grids are bounded whatever the poles (:mod:`locodesign.limits`): the
+plotted responses have at most ``MAX_RESPONSE_SAMPLES`` samples and the
+metric grid at most :func:`~locodesign.limits.metric_samples`.  When the
+fastest mode is faster than such a grid resolves, peaks are still refined
+between samples (``expm``), and settling times come from the modal envelope
+(:func:`~locodesign.simulate.envelope_settling_time`), which no oscillation
+between samples can escape; the step used is reported as ``metric_step_s``.
+
 Responses and metrics of an MPC design come from its closed-loop simulation;
 its modal table is that of the linear gain it applies when no limit is active.
 """
@@ -26,11 +34,14 @@ from typing import Mapping
 import numpy as np
 from scipy.linalg import expm
 
+from . import limits
 from .design import Design, readonly
 from .frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
 from .modal import ModalTable, rigid_tolerance
 from .plant import Plant
-from .simulate import final_value, peak_abs, propagate, quadratic_integrals, settling_time
+from .simulate import envelope_settling_time, final_value, peak_abs, propagate, quadratic_integrals, settling_time
+
+RESOLVED = 0.05   # h |s| of the fastest mode at or below which a grid resolves it (20 samples per radian)
 
 
 @dataclass(frozen=True)
@@ -131,23 +142,27 @@ def _response(plant: Plant, K, t, X, F=None) -> Response:
 
 
 def _plot_grid(A, t_final, dt):
+    """Samples of the plotted responses: 1500 or enough for the fastest pole, at most
+    ``MAX_RESPONSE_SAMPLES`` (a given ``dt`` was checked against that cap)."""
     if dt is None:
         w = np.abs(np.linalg.eigvals(A)).max()
         dt = min(t_final / 1500, 0.1 / max(w, 1e-12))
-    n = int(np.floor(t_final / dt + 1e-9)) + 1
+        dt = max(dt, t_final / limits.MAX_RESPONSE_SAMPLES)
+    n = min(int(np.floor(t_final / dt + 1e-9)), limits.MAX_RESPONSE_SAMPLES) + 1
     return np.arange(n) * dt, dt
 
 
 def _metric_horizon(modal: ModalTable, t_final: float, A) -> tuple[float, float]:
     """Horizon long enough for the slowest mode to decay (e^-12), and a step that
-    resolves the fastest; capped so that a nearly marginal mode cannot blow up."""
+    resolves the fastest; capped so that a nearly marginal mode cannot blow up,
+    and at most :func:`~locodesign.limits.metric_samples` samples."""
     sigma = modal.spectral_abscissa
     T = t_final if not sigma < 0 else max(t_final, 12.0 / -sigma)
     T = min(T, 200.0 * t_final)
     w = modal.frequency[modal.moving]
     w_max = w.max() if len(w) else 1.0
-    h = min(T / 4000, 0.05 / w_max)
-    h = max(h, T / 400_000)
+    h = min(T / 4000, RESOLVED / w_max)
+    h = max(h, T / (limits.metric_samples(len(A)) - 1))
     return T, h
 
 
@@ -169,18 +184,26 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
 
     # Metrics on a horizon long enough to see the slowest mode settle.
     T, hm = _metric_horizon(modal, t_final, A)
-    n_m = int(np.ceil(T / hm)) + 1
+    n_m = min(int(np.ceil(T / hm)), limits.metric_samples(len(A)) - 1) + 1
     tm = np.arange(n_m) * hm
     Xm = propagate(expm(A * hm), B0, n_m)
     metrics = {}
     tol = rigid_tolerance(A)
     unstable = modal.spectral_abscissa > 0
+    w = modal.frequency[modal.moving]
+    coarse = len(w) > 0 and hm * w.max() > RESOLVED
     for label, C in (("v1", plant.C), ("deflection", plant.deflection_matrix[:1])):
         if C.shape[0] == 0:
             continue
         y = Xm @ C[0]
         yf = None if unstable else final_value(A, B0, C, tol)
-        metrics[f"settling_time_{label}"] = float("inf") if yf is None else settling_time(tm, y, float(yf[0]), band)
+        if yf is None:
+            value = float("inf")
+        elif coarse:
+            value = envelope_settling_time(A, B0, C[0], float(yf[0]), band, tm, y, tol)
+        else:
+            value = settling_time(tm, y, float(yf[0]), band)
+        metrics[f"settling_time_{label}"] = value
     metrics["peak_deflection"] = max((peak_abs(A, tm, Xm, c) for c in plant.deflection_matrix), default=0.0)
     if K is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
@@ -189,6 +212,7 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
         Md = quadratic_integrals(A, K.T @ K, hm)
         metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
     metrics["metric_horizon_s"] = float(T)
+    metrics["metric_step_s"] = float(hm)
     return responses, metrics
 
 

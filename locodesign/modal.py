@@ -5,11 +5,17 @@ Conventions (MATLAB ``damp``): natural frequency ``wn = |s|``, damping
 pole +1), a discrete pole ``z`` is mapped through ``s = log(z)/dt``, rows are
 sorted by frequency and a conjugate pair lists ``+imag`` first.
 
-A pole with ``|s|`` below a tolerance is a rigid-body (integrator) mode: the
-train's position.  It is labelled ``"rigid-body"``, shown as exactly 0 and
-has no damping (``nan``, ``null`` in JSON), rather than the meaningless
-damping 1 of a roundoff-sized real number.  The table's data and its printed
-form come from the same arrays, so they cannot disagree.
+A rigid-body (integrator) mode -- the train's position -- is an exact zero
+eigenvalue that roundoff turns into a tiny number.  It is labelled
+``"rigid-body"``, shown as exactly 0 and has no damping (``nan``, ``null`` in
+JSON), rather than the meaningless damping 1 of a roundoff-sized real
+number.  A pole is rigid-body only when both hold: ``|s|`` is below
+:func:`rigid_tolerance`, and it is among the :func:`rigid_modes` smallest,
+the number of exact zeros the matrix has by its structure (its generalised
+null space, from singular values relative to its norm).  So a huge gain,
+which makes the tolerance large, cannot relabel a slow genuine mode (the car
+swinging at 0.45 rad/s behind a pinned engine) as rigid-body.  The table's
+data and its printed form come from the same arrays, so they cannot disagree.
 """
 
 from __future__ import annotations
@@ -32,6 +38,40 @@ def rigid_tolerance(A: np.ndarray) -> float:
     four months) is rigid for every purpose here.
     """
     return 1e-7 * max(1.0, float(np.linalg.norm(A, 1)))
+
+
+RIGID_RANK_TOL = 1e-10   # singular values below this times ||M||_2 are exact zeros blurred by roundoff
+
+
+def rigid_modes(M: np.ndarray) -> int:
+    """How many zero eigenvalues ``M`` has by its structure (algebraic multiplicity).
+
+    The generalised null space is grown one Jordan level at a time --
+    ``null(M^(j+1)) = {x : M x in null(M^j)}``, the null space of ``P M`` with
+    ``P`` the projector off ``null(M^j)`` -- each level from the singular
+    values of a matrix of M's own scale, so no power of M is formed.
+
+    Examples
+    --------
+    >>> from locodesign import Plant
+    >>> rigid_modes(Plant.paper().A), rigid_modes(Plant.paper().with_parameters(mu=0.0).A)
+    (1, 2)
+    """
+    M = np.asarray(M, dtype=float)
+    n = len(M)
+    if not np.all(np.isfinite(M)):
+        return 0
+    scale = np.linalg.norm(M, 2)
+    if scale == 0:
+        return n
+    basis = np.zeros((n, 0))
+    while basis.shape[1] < n:
+        _, sv, vt = np.linalg.svd((np.eye(n) - basis @ basis.T) @ M)
+        null = vt[sv <= RIGID_RANK_TOL * scale].T
+        if null.shape[1] <= basis.shape[1]:
+            break
+        basis = null
+    return basis.shape[1]
 
 
 @dataclass(frozen=True)
@@ -101,7 +141,13 @@ class ModalTable:
         ]
 
 
-def modal_table(poles, dt: float | None = None, tol: float | None = None) -> ModalTable:
+def matrix_modal_table(A: np.ndarray) -> ModalTable:
+    """The table of a continuous state matrix: its eigenvalues, with rigid-body
+    modes judged by :func:`rigid_tolerance` and :func:`rigid_modes` of ``A``."""
+    return modal_table(np.linalg.eigvals(A), tol=rigid_tolerance(A), rigid=rigid_modes(A))
+
+
+def modal_table(poles, dt: float | None = None, tol: float | None = None, rigid: int | None = None) -> ModalTable:
     """The MATLAB-``damp`` table of a set of poles.
 
     Parameters
@@ -112,6 +158,9 @@ def modal_table(poles, dt: float | None = None, tol: float | None = None) -> Mod
         Sample time in s; discrete poles are mapped by ``s = log(z)/dt``.
     tol : float, optional
         ``|s|`` below which a mode is rigid-body (default 1e-7, see :func:`rigid_tolerance`).
+    rigid : int, optional
+        At most this many poles (the smallest ``|s|``) are rigid-body: the
+        structural count of :func:`rigid_modes` (default: no limit).
 
     Returns
     -------
@@ -130,7 +179,12 @@ def modal_table(poles, dt: float | None = None, tol: float | None = None) -> Mod
         poles = np.log(poles.astype(complex)) / dt
     tol = 1e-7 if tol is None else tol
     frequency = np.abs(poles)
+    count = rigid
     rigid = frequency < tol
+    if count is not None:
+        smallest = np.zeros(len(poles), dtype=bool)
+        smallest[np.argsort(frequency, kind="stable")[:max(0, count)]] = True
+        rigid = rigid & smallest
     # Clean roundoff: a real pole carries a zero imaginary part exactly.
     s = np.where(np.abs(poles.imag) <= 1e-12 * np.maximum(frequency, 1e-300), poles.real + 0j, poles)
     s = np.where(rigid, 0j, s)

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import expm, null_space
 
+from .modal import RIGID_RANK_TOL, rigid_modes
+
 
 def propagate(Phi: np.ndarray, x0: np.ndarray, n_samples: int) -> np.ndarray:
     """``[x0, Phi x0, ..., Phi^(n-1) x0]`` as an ``(n_samples, n)`` array.
@@ -51,12 +53,13 @@ def final_value(A: np.ndarray, x0: np.ndarray, C: np.ndarray, tol: float) -> np.
     caller decides what an unstable non-rigid mode means.
     """
     eig = np.linalg.eigvals(A)
-    m = int(np.sum(np.abs(eig) < tol))
+    m = min(int(np.sum(np.abs(eig) < tol)), rigid_modes(A))   # tiny AND an exact zero by structure
     if m == 0:
         return np.zeros(C.shape[0])
     N = np.linalg.matrix_power(A, m)
-    # The rigid block is tiny (m <= 2 here), so a generous rank threshold is safe.
-    rcond = 1e-8
+    # m is the structural count, so the rank threshold is the one that counted it: a
+    # generous one would take a slow genuine mode of a stiff loop for a rigid one.
+    rcond = RIGID_RANK_TOL
     V = null_space(N, rcond=rcond)
     W = null_space(N.T, rcond=rcond)
     if V.shape[1] != m or W.shape[1] != m:
@@ -107,3 +110,39 @@ def peak_abs(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray) -> floa
     res = minimize_scalar(lambda s: -abs(c @ expm(A * s) @ x_lo), bounds=(0.0, t[hi] - t[lo]), method="bounded",
                           options={"xatol": 1e-12 * max(1.0, t[hi] - t[lo])})
     return float(max(y[i], -res.fun))
+
+
+def envelope_settling_time(A: np.ndarray, x0: np.ndarray, c: np.ndarray, y_final: float, band: float,
+                           t: np.ndarray, y: np.ndarray, tol: float) -> float:
+    """Settling time of ``y = c' expm(A t) x0`` on a grid too coarse for its fastest mode.
+
+    The error is ``y(t) - y_final = sum_i a_i exp(s_i t)`` over the non-rigid
+    modes, so ``E(t) = sum_i |a_i| exp(Re s_i t)`` bounds it at every time,
+    between samples too, where an undersampled oscillation hides from the
+    samples.  The band is ``band`` times the sampled peak of the error (as
+    :func:`settling_time`).  Returns the first sample time after which ``E``
+    stays in the band: right to the sample step with respect to the envelope,
+    which is the exact envelope of one dominant mode or pair and otherwise
+    errs late, never early.  Falls back to :func:`settling_time` when ``A``
+    has no reliable eigenvector basis.
+    """
+    sampled = settling_time(t, y, y_final, band)
+    err = np.abs(np.asarray(y) - y_final)
+    peak = err.max()
+    if not peak > 0:
+        return 0.0
+    s, V = np.linalg.eig(A)
+    if not np.linalg.cond(V) < 1e8:    # (nearly) defective: the modal amplitudes mean nothing
+        return sampled
+    amplitude = np.abs((c @ V) * np.linalg.solve(V, x0))
+    moving = np.ones(len(s), dtype=bool)
+    moving[np.argsort(np.abs(s))[:min(int(np.sum(np.abs(s) < tol)), rigid_modes(A))]] = False
+    beta, sigma = amplitude[moving], s.real[moving]
+    if np.any((sigma >= 0) & (beta > 1e-12 * beta.max(initial=0.0))):
+        return float("inf")
+    E = (beta[None, :] * np.exp(sigma[None, :] * np.asarray(t)[:, None])).sum(axis=1)
+    inside = E <= band * peak
+    if not inside[-1]:
+        return float("inf")
+    # E only decreases, so every sample after the first one inside stays inside.
+    return float(max(sampled, t[int(np.argmax(inside))]))

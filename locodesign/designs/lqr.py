@@ -28,7 +28,7 @@ import numpy as np
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 from ..design import Certificate, Design, SolverInfo
-from ..modal import modal_table, rigid_tolerance
+from ..modal import matrix_modal_table
 from ..plant import Plant
 from ..problem import weight_matrix
 
@@ -88,7 +88,7 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
     relative to ``|K|`` and ``|Q| + |P B R^-1 B' P|``.
     """
     Acl = A - B @ K
-    table = modal_table(np.linalg.eigvals(Acl), tol=rigid_tolerance(Acl))
+    table = matrix_modal_table(Acl)
     sa = table.spectral_abscissa
     if not sa < 0 or table.rigid_body_modes:
         return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,

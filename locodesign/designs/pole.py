@@ -19,7 +19,7 @@ import numpy as np
 
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
-from ..modal import modal_table, rigid_tolerance
+from ..modal import matrix_modal_table, rigid_tolerance
 from ..plant import Plant
 from ..problem import parse_poles
 
@@ -32,7 +32,7 @@ def open_loop(plant: Plant, spec=None, box=None) -> Design:
 
 def _eigen_certificate(A: np.ndarray, notes: str = "") -> Certificate:
     """Closed-loop eigenvalues recomputed in numpy: stable apart from rigid-body modes?"""
-    table = modal_table(np.linalg.eigvals(A), tol=rigid_tolerance(A))
+    table = matrix_modal_table(A)
     sa = table.spectral_abscissa
     return Certificate("eigenvalues", bool(sa < 0), {"spectral_abscissa": sa, "min_damping": table.min_damping},
                        0.0, notes or "numpy eigvals of A - BK; passed = every non-rigid mode has Re s < 0")
