@@ -136,6 +136,7 @@ def cmd_eig(args) -> int:
 
 def cmd_compare(args) -> int:
     from .report.terminal import print_comparison
+    from .report.text import console_text
     from .runner import run_problem
     from .report.write import write_compare
 
@@ -155,7 +156,10 @@ def cmd_compare(args) -> int:
                 robustness = robustness_summary(problem, result.evaluations)
         written = write_compare(result, tmp, robustness=robustness)
     print_comparison(console, result)
-    console.print(f"wrote {', '.join(written)} to {args.out}")
+    console.print(f"wrote {', '.join(written)} to {console_text(args.out)}")
+    if not any(ev.status == "ok" for ev in result.evaluations):
+        console.print("no design is ok: the report shows the open loop and every design's status and reason")
+        return EXIT_DESIGN_FAILED
     return EXIT_OK if result.all_ok else EXIT_DESIGN_FAILED
 
 

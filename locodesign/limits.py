@@ -23,9 +23,9 @@ MAX_CLOSED_LOOP_STEPS = 10_000    # t_final / dt of an MPC design's closed-loop 
 MAX_HORIZON = 500                 # MPC prediction horizon, samples
 
 # -- sweeps -------------------------------------------------------------------------------
-MAX_SWEEP_POINTS = 1_000_000      # grid + samples: modal metrics only (about 1 s per 10^6 points)
-MAX_RESPONSE_SWEEP_POINTS = 20_000   # grid + samples when responses = true (about 2 ms per point)
-MAX_CLOSED_LOOP_SWEEP_POINTS = 2_000  # grid + samples of an MPC design (three closed-loop runs each)
+MAX_SWEEP_POINTS = 1_000_000      # grid + samples (modal metrics: about 1 s per 10^6 points and design)
+MAX_RESPONSE_SWEEP_POINTS = 50_000   # points x linear designs with responses = true (about 1.5 ms each)
+MAX_CLOSED_LOOP_SWEEP_POINTS = 1_000  # points x MPC designs (three closed-loop runs each, about 0.25 s)
 MAX_WORKERS = 64                  # --workers: local worker processes
 
 # -- sizes locodesign picks itself -----------------------------------------------------------

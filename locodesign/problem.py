@@ -381,6 +381,8 @@ def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
     if spec.simulation.x0 is not None and len(spec.simulation.x0) != n:
         raise ProblemError(f"has {len(spec.simulation.x0)} entries, expected {n} (one per state "
                            f"{', '.join(plant.state_names)})", key="simulation.x0")
+    if spec.sweep is not None and plant.n_units < 2:
+        raise ProblemError("a single-unit train has no coupler, so there is no k to sweep", key="sweep.k")
     for i, d in enumerate(spec.design):
         where = f"design[{i}]"
         for key in ("Q", "R"):

@@ -8,7 +8,7 @@ the user's to fix, with exit status 2.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Callable
 
 from .design import Design
@@ -87,6 +87,11 @@ def _safe_evaluate(design: Design, kwargs) -> Evaluation:
     try:
         return evaluate(design, **kwargs)
     except Exception as e:  # noqa: BLE001
-        failed = Design(design.name, design.method, design.plant, "failed", design.K, design.solver,
-                        design.certificate, f"evaluation failed: {type(e).__name__}: {e}", design.details)
+        reason = f"evaluation failed: {type(e).__name__}: {e}"
+        # A design whose evaluation failed is not certified, whatever its own check said:
+        # the certificate is kept as a record, marked failed with the reason.
+        cert = design.certificate
+        if cert is not None:
+            cert = replace(cert, passed=False, notes=f"{reason}. {cert.notes}".strip())
+        failed = replace(design, status="failed", certificate=cert, message=reason)
         return Evaluation(design.name, design.method, "failed", design.K, None, design=failed)

@@ -57,6 +57,8 @@ def final_value(A: np.ndarray, x0: np.ndarray, C: np.ndarray, tol: float) -> np.
     if m == 0:
         return np.zeros(C.shape[0])
     N = np.linalg.matrix_power(A, m)
+    if not np.all(np.isfinite(N)):   # a model of absurd scale: no limit to speak of
+        return None
     # m is the structural count, so the rank threshold is the one that counted it: a
     # generous one would take a slow genuine mode of a stiff loop for a rigid one.
     rcond = RIGID_RANK_TOL

@@ -17,13 +17,15 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
 
-from .errors import ProblemError
+from . import limits
+from .errors import ProblemError, clip
 from .modal import rigid_tolerance
 from .region import Region
 
@@ -32,6 +34,9 @@ RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflec
 MEMORY_LIMIT_BYTES = 1 << 30            # refuse sweeps whose results alone would pass 1 GiB
 BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 MODAL_CHUNK = 125_000                   # points per chunk of the vectorised modal sweep (~60 MB of work arrays)
+RESPONSE_BATCH_VALUES = 41_000_000      # samples x points x states of one batch of responses (~330 MB)
+SCHEDULER_TIMEOUT_S = 5                 # to connect to --scheduler; then it is refused
+ZOH_CHUNK = 20_000                      # points per stacked expm of the sampled-data modal sweep (~10 MB)
 
 
 @dataclass(frozen=True)
@@ -106,12 +111,18 @@ def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=Non
         A = plant.A_at(mus, ks) - (plant.B @ K)[None]
         roots = np.linalg.eigvals(A)
     else:
-        from .plant import zoh
+        from scipy.linalg import expm
 
-        roots = np.empty((len(mus), plant.n_states), dtype=complex)
-        for i, (m, k) in enumerate(zip(mus, ks)):
-            Ad, Bd = zoh(np.asarray(plant.A_at(m, k)), np.asarray(plant.B), dt)
-            roots[i] = np.log(np.linalg.eigvals(Ad - Bd @ K).astype(complex)) / dt
+        n, m = plant.n_states, plant.n_inputs
+        roots = np.empty((len(mus), n), dtype=complex)
+        for start in range(0, len(mus), ZOH_CHUNK):   # ZOH of every point at once, by stacked expm
+            stop = min(start + ZOH_CHUNK, len(mus))
+            M = np.zeros((stop - start, n + m, n + m))
+            M[:, :n, :n] = plant.A_at(mus[start:stop], ks[start:stop])
+            M[:, :n, n:] = plant.B
+            E = expm(M * dt)
+            Acl = E[:, :n, :n] - E[:, :n, n:] @ K
+            roots[start:stop] = np.log(np.linalg.eigvals(Acl).astype(complex)) / dt
     values = _modal_from_roots(roots, tol, region)
     if grid_shape is not None:
         values = tuple(v.reshape(grid_shape) for v in values)
@@ -138,7 +149,8 @@ def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
     stable = sa < 0
     # Group points of similar time scales so one sample grid serves the whole chunk.
     order = np.argsort(np.where(stable, sa, 0.0))
-    for group in np.array_split(order, max(1, math.ceil(len(order) / 256))):
+    per_group = max(1, min(256, RESPONSE_BATCH_VALUES // (40_001 * plant.n_states)))
+    for group in np.array_split(order, max(1, math.ceil(len(order) / per_group))):
         g = group[stable[group]]
         for i in group[~stable[group]]:
             out["settling_time_v1"][i] = out["settling_time_deflection"][i] = np.inf
@@ -262,10 +274,29 @@ def _region_of(spec) -> Region | None:
 
 
 # -- the sweep ---------------------------------------------------------------------------------------
-def check_size(problem, n_designs: int) -> int:
-    """Refuse, before any work, a sweep whose results would not fit in memory."""
+def check_size(problem, specs) -> int:
+    """Refuse, before any work, a sweep that would take too long (the caps of
+    :mod:`locodesign.limits`) or whose results would not fit in memory.
+
+    Returns
+    -------
+    int
+        The number of points (grid and samples).
+    """
     sw = problem.sweep
-    points = sw.mu.n * sw.k.n + sw.samples
+    points = sw.points
+    n_designs = len(specs)
+    closed_loop = sum(1 for s in specs if s.method == "mpc")
+    linear = n_designs - closed_loop
+    size = f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {points} points"
+    if sw.responses and points * linear > limits.MAX_RESPONSE_SWEEP_POINTS:
+        raise ProblemError(f"{size} for {linear} designs with responses = true: {points * linear} design-points, "
+                           f"more than the {limits.MAX_RESPONSE_SWEEP_POINTS} allowed; use a coarser grid, "
+                           "fewer designs or responses = false", key="sweep", file=problem.path)
+    if points * closed_loop > limits.MAX_CLOSED_LOOP_SWEEP_POINTS:
+        raise ProblemError(f"{size} for {closed_loop} MPC designs: {points * closed_loop} closed-loop design-points, "
+                           f"more than the {limits.MAX_CLOSED_LOOP_SWEEP_POINTS} allowed; use a coarser grid or "
+                           "--design", key="sweep", file=problem.path)
     metrics = len(MODAL_METRICS) + (len(RESPONSE_METRICS) + 1 if sw.responses else 0)
     need = points * n_designs * metrics * 8 * 3            # arrays, their JSON lists, figures
     available = _available_memory()
@@ -296,7 +327,9 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     if problem.path is None:
         raise ProblemError("a sweep needs the problem file's path (workers load it)", key="sweep")
     specs = [problem.design_spec(n) for n in names] if names else list(problem.designs)
-    check_size(problem, len(specs))
+    check_size(problem, specs)
+    if scheduler is not None:
+        check_scheduler(scheduler)
     sw = problem.sweep
     mus, ks = sw.mu.values(), sw.k.values()
     samples = None
@@ -311,6 +344,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         points = np.vstack([points, samples])
     designs, sample_metrics, status = {}, {}, {}
     jobs = []
+    runner = _Runner(workers, scheduler)   # a scheduler that cannot be reached is refused before any design runs
     for spec in specs:
         problem_, spec_, design = _design_in_process(path, spec.name)
         status[spec.name] = design.status
@@ -321,7 +355,6 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
             for start in range(0, len(points), step):
                 jobs.append((spec.name, "chunk", (start, min(start + step, len(points)))))
     results = {s.name: {} for s in specs}
-    runner = _Runner(workers, scheduler)
     try:
         futures = []
         for name, kind, span in jobs:
@@ -339,8 +372,10 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
                 results[name].setdefault("chunks", []).append((span, value))
             if progress:
                 progress(done, len(futures))
-    finally:
-        runner.close()
+    except BaseException:
+        runner.close(cancel=True)
+        raise
+    runner.close()
     n_grid = len(mus) * len(ks)
     for spec in specs:
         r = results[spec.name]
@@ -392,9 +427,11 @@ class _Runner:
             except ImportError as e:  # pragma: no cover - dask is a dependency
                 raise ProblemError(f"dask.distributed is not installed: {e}", key="--scheduler") from None
             try:
-                self.client = Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as e:
-                raise ProblemError(f"cannot reach the Dask scheduler: {e}", key="--scheduler") from None
+                self.client = Client(scheduler, timeout=f"{SCHEDULER_TIMEOUT_S}s")
+            except Exception as e:  # noqa: BLE001 - whatever answers there (a web server's bytes read as a
+                # 3 EiB frame length: MemoryError), it is not a Dask scheduler we can use
+                raise ProblemError(f"no Dask scheduler answers at {scheduler} within {SCHEDULER_TIMEOUT_S} s "
+                                   f"({type(e).__name__}: {clip(e, 80)})", key="--scheduler") from None
         else:
             workers = (os.cpu_count() or 1) if workers is None else workers
             if workers < 1:
@@ -417,7 +454,8 @@ class _Runner:
                 # Workers read these when they start; the variables are restored in close().
                 self._saved_env = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
                 os.environ.update({v: "1" for v in BLAS_THREAD_VARIABLES})
-                self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+                self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
+                                                initializer=_ignore_sigint)
             return ("pool", self.pool.submit(fn, *args))
         return ("value", fn(*args))
 
@@ -425,8 +463,14 @@ class _Runner:
         kind, value = handle
         return value.result() if kind in ("dask", "pool") else value
 
-    def close(self):
+    def close(self, cancel: bool = False):
+        """Stop the workers; ``cancel`` (Ctrl-C, an error) drops queued chunks and
+        ends running ones rather than waiting for them."""
         if self.pool is not None:
+            if cancel:
+                self.pool.shutdown(wait=False, cancel_futures=True)
+                for process in list(getattr(self.pool, "_processes", {}).values()):
+                    process.terminate()   # they ignore SIGINT, so the parent ends them
             self.pool.shutdown()
             for name, value in self._saved_env.items():
                 if value is None:
@@ -435,6 +479,25 @@ class _Runner:
                     os.environ[name] = value
         if self.client is not None:
             self.client.close()
+
+
+def _ignore_sigint():
+    """Worker initialiser: Ctrl-C is the parent's to handle (one message, no traceback per worker)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+_SCHEDULER_ADDRESS = re.compile(r"^tcp://(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252})|\[[0-9A-Fa-f:.]+\]):"
+                                r"(?P<port>[0-9]{1,5})$")
+
+
+def check_scheduler(address: str) -> None:
+    """Refuse a scheduler address that is not ``tcp://host:port`` (checked before any work)."""
+    m = _SCHEDULER_ADDRESS.match(address or "")
+    if m is None or not 1 <= int(m.group("port")) <= 65535:
+        raise ProblemError(f"expected tcp://host:port (port 1 to 65535), got {clip(repr(address), 60)}",
+                           key="--scheduler")
 
 
 def robustness_summary(problem, evaluations) -> list[dict]:
@@ -458,12 +521,15 @@ def robustness_summary(problem, evaluations) -> list[dict]:
                                         grid_shape=(len(mus), len(ks)))
         result = SweepResult(mus, ks, {d.name: grid})
         w = result.worst(d.name)
-        rows.append({"name": d.name, "worst_spectral_abscissa": w["spectral_abscissa"]["value"],
-                     "at": [w["spectral_abscissa"]["mu"], w["spectral_abscissa"]["k"]],
-                     "worst_min_damping": w["min_damping"]["value"],
-                     "all_in_region": bool(w["in_region"]["value"] == 1.0),
+        # A metric with no finite value anywhere (an absurd grid overflows) has no worst case: None.
+        sa, zeta, inside = (w.get(m) for m in ("spectral_abscissa", "min_damping", "in_region"))
+        rows.append({"name": d.name, "worst_spectral_abscissa": sa["value"] if sa else None,
+                     "at": [sa["mu"], sa["k"]] if sa else None,
+                     "worst_min_damping": zeta["value"] if zeta else None,
+                     "all_in_region": bool(inside is not None and inside["value"] == 1.0),
                      "region": region.describe() if region else "open left half-plane"})
-    rows.sort(key=lambda r: (np.inf if not np.isfinite(r["worst_spectral_abscissa"]) else r["worst_spectral_abscissa"]))
+    rows.sort(key=lambda r: (np.inf if r["worst_spectral_abscissa"] is None or not np.isfinite(r["worst_spectral_abscissa"])
+                             else r["worst_spectral_abscissa"]))
     for rank, r in enumerate(rows, 1):
         r["rank"] = rank
     return rows

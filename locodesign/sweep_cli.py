@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
 
 from .report.results import jsonable
+from .report.text import console_text, plot_label
+
+SLUG_CHARS = 40   # of a design name in a heatmap's file name (the file name stays short and unique)
 
 LABELS = {"spectral_abscissa": "max Re s (1/s), rigid modes excluded", "min_damping": "min damping",
           "in_region": "poles in the design's region (1 = yes)", "settling_time_v1": "settling time of v1 (s)",
@@ -39,19 +43,40 @@ def write_sweep(result, problem, out) -> list[str]:
     np.savez_compressed(out / "sweep.npz", **arrays)
     written = ["sweep.json", "sweep.npz"]
     nominal = (problem.plant.mu, problem.plant.k)
+    stems = file_stems(list(result.designs))
     for name, metrics in result.designs.items():
         for metric, values in metrics.items():
             if np.all(np.isnan(np.asarray(values, dtype=float))):
                 continue
-            file = f"sweep_{_slug(name)}_{metric}.png"
-            heatmap_figure(result.mu, result.k, values, out / file, f"{name}: {LABELS.get(metric, metric)}",
+            file = f"sweep_{stems[name]}_{metric}.png"
+            heatmap_figure(result.mu, result.k, values, out / file, f"{plot_label(name)}: {LABELS.get(metric, metric)}",
                            problem.box, nominal, LABELS.get(metric, metric))
             written.append(file)
     return written
 
 
-def _slug(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+def file_stems(names: list[str]) -> dict[str, str]:
+    """A short file-name stem per design name, distinct for distinct names.
+
+    A name made of letters, digits, ``-`` and ``_`` (at most ``SLUG_CHARS``) is its
+    own stem; any other gets its slug plus 6 hex digits of its hash, so that
+    ``"a b"`` and ``"a_b"`` never share a file.
+
+    Examples
+    --------
+    >>> stems = file_stems(["lqr", "a b", "a_b"])
+    >>> stems["lqr"], stems["a_b"], stems["a b"].startswith("a_b-")
+    ('lqr', 'a_b', True)
+    """
+    stems = {}
+    for name in names:
+        slug = "".join(c if c.isascii() and (c.isalnum() or c in "-_") else "_" for c in name)[:SLUG_CHARS]
+        if slug != name:
+            slug += "-" + hashlib.sha1(name.encode()).hexdigest()[:6]
+        stems[name] = slug
+    if len(set(stems.values())) < len(stems):   # a plain name that looks like another's slug-hash
+        stems = {name: f"{i:03d}-{stem}" for i, (name, stem) in enumerate(stems.items())}
+    return stems
 
 
 def run_sweep_command(args, problem, console) -> int:
@@ -65,12 +90,12 @@ def run_sweep_command(args, problem, console) -> int:
     if problem.sweep is None:
         raise ProblemError("the problem has no [sweep] section (mu = {min, max, n}, k = {min, max, n})",
                            key="sweep", file=problem.path)
-    with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
-                  TimeRemainingColumn(), console=console, transient=True) as bar:
-        task = bar.add_task("sweep", total=None)
-        result = run_sweep(problem, args.design, args.workers, args.scheduler,
-                           progress=lambda done, total: bar.update(task, completed=done, total=total))
-    with publish(args.out) as tmp:
+    with publish(args.out) as tmp:   # checked before any work; nothing is left behind on failure
+        with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
+                      TimeRemainingColumn(), console=console, transient=True) as bar:
+            task = bar.add_task("sweep", total=None)
+            result = run_sweep(problem, args.design, args.workers, args.scheduler,
+                               progress=lambda done, total: bar.update(task, completed=done, total=total))
         written = write_sweep(result, problem, tmp)
     table = Table(title=f"worst case over the sweep grid ({len(result.mu)} x {len(result.k)} points)",
                   title_justify="left")
@@ -82,8 +107,8 @@ def run_sweep_command(args, problem, console) -> int:
         where = f"({w['spectral_abscissa']['mu']:.4g}, {w['spectral_abscissa']['k']:.4g})" \
             if "spectral_abscissa" in w else "-"
         inside = ("yes" if w["in_region"]["value"] == 1 else "no") if "in_region" in w else "-"
-        table.add_row(name, get("spectral_abscissa"), where, get("min_damping"), inside, get("peak_deflection"),
+        table.add_row(console_text(name), get("spectral_abscissa"), where, get("min_damping"), inside, get("peak_deflection"),
                       get("peak_force"))
     console.print(table)
-    console.print(f"wrote {len(written)} files to {args.out}")
+    console.print(f"wrote {len(written)} files to {console_text(args.out)}")
     return 0 if all(s == "ok" for s in result.status.values()) else 1

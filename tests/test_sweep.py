@@ -100,7 +100,9 @@ def test_a_grid_too_big_for_memory_is_refused_before_any_work(tmp_path, capsys):
     out = tmp_path / "out"
     assert main(["sweep", str(path), "--out", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("error: ") and "sweep" in err and "GiB" in err and not out.exists()
+    from locodesign.limits import MAX_SWEEP_POINTS
+
+    assert err.startswith("error: ") and "sweep" in err and str(MAX_SWEEP_POINTS) in err and not out.exists()
 
 
 def test_sweep_command_writes_the_contract(tmp_path):
