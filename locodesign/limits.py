@@ -16,6 +16,7 @@ MAX_TEXT_LENGTH = 500             # characters of any string (design names, outp
 MAX_DESIGNS = 100                 # [[design]] entries
 MAX_UNITS = 100                   # units of a train (200 states; bench/designs.py goes that far)
 MAX_POLE_MAGNITUDE = 1e6          # |s| of a requested pole, 1/s
+MAX_MAGNITUDE = 1e12              # |x| of any number (but seeds): beyond it float64 cannot resolve the slow modes
 
 # -- runs ---------------------------------------------------------------------------------
 MAX_RESPONSE_SAMPLES = 20_000     # plotted samples of a response; t_final / [simulation] dt

@@ -40,7 +40,7 @@ def rigid_tolerance(A: np.ndarray) -> float:
     return 1e-7 * max(1.0, float(np.linalg.norm(A, 1)))
 
 
-RIGID_RANK_TOL = 1e-10   # singular values below this times ||M||_2 are exact zeros blurred by roundoff
+RIGID_RANK_TOL = 1e-12   # singular values below this times ||M||_2 are exact zeros blurred by roundoff
 
 
 def rigid_modes(M: np.ndarray) -> int:

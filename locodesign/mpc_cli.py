@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
 from .errors import ProblemError
 from .report.results import jsonable
+from .report.text import console_text
 
 
 def run_mpc_command(args, problem, console) -> int:
@@ -30,14 +30,14 @@ def run_mpc_command(args, problem, console) -> int:
     for value, name in ((args.mu, "--mu"), (args.k, "--k")):
         if value is not None and not value > 0:
             raise ProblemError(f"must be > 0, got {value}", key=name)
-    if args.json_file:
-        target = Path(args.json_file)
-        if target.is_dir() or not target.resolve().parent.is_dir():
-            raise ProblemError("is not a file in an existing directory", key="--json", file=str(target))
+    if args.json_file is not None:
+        from .output import check_file_target
+
+        check_file_target(args.json_file, "--json")   # before the run, not after it
 
     design = safe_design(spec, problem)
     if design.status != "ok":
-        console.print(f"[bold]{spec.name}[/]: {design.status}: {design.message}")
+        console.print(f"[bold]{console_text(spec.name)}[/]: {design.status}: {console_text(design.message)}")
         return 1
     policy = design.controller
     plant = problem.plant.with_parameters(mu=args.mu, k=args.k)
@@ -48,7 +48,7 @@ def run_mpc_command(args, problem, console) -> int:
         task = bar.add_task(f"closed loop {spec.name}", total=int(round(t_final / spec.dt)) + 1)
         run = policy.simulate(plant, x0, t_final, progress=lambda k, n: bar.update(task, completed=k))
 
-    table = Table(title=f"{spec.name}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, "
+    table = Table(title=f"{console_text(spec.name)}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, "
                         f"|F| <= {spec.F_max} N, plant mu = {plant.mu:g}, k = {plant.k:g}", title_justify="left")
     table.add_column("quantity")
     table.add_column("value", justify="right")
@@ -73,8 +73,8 @@ def run_mpc_command(args, problem, console) -> int:
                 "max_violation": run.force_violation, "max_constraint_violation_scaled": run.max_violation,
                 "failed_step": run.failed_step, "message": run.message,
                 "plant": {"mu": plant.mu, "k": plant.k}}
-        tmp = Path(str(args.json_file) + ".tmp")
-        tmp.write_text(json.dumps(jsonable(data), allow_nan=False) + "\n")
-        tmp.replace(args.json_file)
-        console.print(f"wrote {args.json_file}")
+        from .output import write_file
+
+        write_file(args.json_file, json.dumps(jsonable(data), allow_nan=False) + "\n", "--json")
+        console.print(f"wrote {console_text(args.json_file)}")
     return 0 if run.ok else 1

@@ -349,6 +349,10 @@ def _check_sizes(value, key: str) -> None:
             raise ProblemError(f"has {len(value)} entries, more than the {cap} allowed", key=key)
         for i, v in enumerate(value):
             _check_sizes(v, f"{key}[{i}]")
+    elif (isinstance(value, (int, float)) and not isinstance(value, bool) and not key.endswith("seed")
+          and abs(value) > limits.MAX_MAGNITUDE):
+        raise ProblemError(f"{value:.3g} is larger in magnitude than the {limits.MAX_MAGNITUDE:g} any number here "
+                           "may be", key=key)
     elif isinstance(value, str) and len(value) > limits.MAX_TEXT_LENGTH:
         raise ProblemError(f"is {len(value)} characters long, more than the {limits.MAX_TEXT_LENGTH} allowed",
                            key=key)
