@@ -468,8 +468,9 @@ class _Runner:
         ends running ones rather than waiting for them."""
         if self.pool is not None:
             if cancel:
+                processes = list((getattr(self.pool, "_processes", None) or {}).values())
                 self.pool.shutdown(wait=False, cancel_futures=True)
-                for process in list(getattr(self.pool, "_processes", {}).values()):
+                for process in processes:
                     process.terminate()   # they ignore SIGINT, so the parent ends them
             self.pool.shutdown()
             for name, value in self._saved_env.items():

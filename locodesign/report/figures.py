@@ -2,7 +2,9 @@
 
 Every function takes evaluations and a path, draws with the non-interactive
 Agg backend and returns the path; nothing here solves anything.  Design names
-go through :func:`~locodesign.report.text.plot_label` (no mathtext, one line).
+go through :func:`~locodesign.report.text.plot_label` (no mathtext, one line),
+and data through :func:`_shown` (an unstable response overflows: what cannot
+be drawn is left out rather than breaking the axes).
 """
 
 from __future__ import annotations
@@ -12,6 +14,15 @@ from pathlib import Path
 import numpy as np
 
 from .text import plot_label
+
+
+PLOT_LIMIT = 1e100   # |y| beyond which a sample is not drawn (an overflowing unstable response)
+
+
+def _shown(y) -> np.ndarray:
+    """``y`` with non-finite and absurd samples as nan, which matplotlib skips."""
+    y = np.asarray(y, dtype=float)
+    return np.where(np.isfinite(y) & (np.abs(y) < PLOT_LIMIT), y, np.nan)
 
 
 def _plt():
@@ -50,9 +61,9 @@ def response_figure(evaluations, kind: str, path, title: str | None = None) -> P
         r = ev.responses.get(kind)
         if r is None:
             continue
-        axes[0].plot(r.t, r.v1, label=plot_label(ev.name))
-        axes[1].plot(r.t, r.deflection, label=plot_label(ev.name))
-        axes[2].plot(r.t, r.F[:, 0] if r.F.ndim == 2 else r.F, label=plot_label(ev.name),
+        axes[0].plot(r.t, _shown(r.v1), label=plot_label(ev.name))
+        axes[1].plot(r.t, _shown(r.deflection), label=plot_label(ev.name))
+        axes[2].plot(r.t, _shown(r.F[:, 0] if r.F.ndim == 2 else r.F), label=plot_label(ev.name),
                      drawstyle="steps-post" if ev.method == "mpc" else "default")
     for ax, label in zip(axes, ("v1 (m/s)", "x1 - x2 (m)", "F (N)")):
         ax.set_ylabel(label)
@@ -77,13 +88,13 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
     for (ax_f, ax_d), ev in zip(axes, rows):
         r = ev.responses[kind]
         F = r.F[:, 0] if r.F.ndim == 2 else r.F
-        ax_f.plot(r.t, F, drawstyle="steps-post" if ev.method == "mpc" else "default")
+        ax_f.plot(r.t, _shown(F), drawstyle="steps-post" if ev.method == "mpc" else "default")
         limit = getattr(getattr(ev.design, "controller", None), "F_max", None)
         if limit is not None:
             limited = True
             for sign in (1, -1):
                 ax_f.axhline(sign * limit, color="r", lw=0.8, ls="--")
-        ax_d.plot(r.t, r.deflection)
+        ax_d.plot(r.t, _shown(r.deflection))
         ax_f.set_ylabel(f"{plot_label(ev.name)}\nF (N)", fontsize=8)
         ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)
         for ax in (ax_f, ax_d):
@@ -105,8 +116,8 @@ def bode_figure(evaluations, path, title: str = "Bode: force on the engine to v1
         f = ev.frequency
         if f is None:
             continue
-        ax_m.semilogx(f.omega, 20 * np.log10(np.abs(f.to_v1)), label=plot_label(ev.name))
-        ax_p.semilogx(f.omega, np.degrees(np.unwrap(np.angle(f.to_v1))), label=plot_label(ev.name))
+        ax_m.semilogx(f.omega, _shown(20 * np.log10(np.abs(f.to_v1))), label=plot_label(ev.name))
+        ax_p.semilogx(f.omega, _shown(np.degrees(np.unwrap(np.angle(f.to_v1)))), label=plot_label(ev.name))
     ax_m.set_ylabel("magnitude (dB)")
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("frequency (rad/s)")
@@ -124,12 +135,12 @@ def root_locus_figure(evaluations, path) -> Path:
     locus = next((ev.root_locus for ev in evaluations if ev.root_locus is not None), None)
     if locus is not None:
         poles = locus.poles
-        ax.plot(poles.real, poles.imag, ".", ms=1.5, color="0.4")
+        ax.plot(_shown(poles.real), _shown(poles.imag), ".", ms=1.5, color="0.4")
         ax.plot(poles[0].real, poles[0].imag, "x", color="k", ms=8, label="open-loop poles")
     for ev in evaluations:
         if ev.method == "output-feedback" and ev.modal is not None:
             gain = ev.design.details.get("gain")
-            ax.plot(ev.modal.poles.real, ev.modal.poles.imag, "o", mfc="none", ms=9,
+            ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), "o", mfc="none", ms=9,
                     label=f"{plot_label(ev.name)} (g = {gain:.4g})")
     return _s_plane(fig, ax, "Root locus of the output loop u = -g v1", path)
 
@@ -142,7 +153,7 @@ def pole_map_figure(evaluations, path) -> Path:
     for i, ev in enumerate(evaluations):
         if ev.modal is None:
             continue
-        ax.plot(ev.modal.poles.real, ev.modal.poles.imag, markers[i % len(markers)], mfc="none", ms=8,
+        ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), markers[i % len(markers)], mfc="none", ms=8,
                 label=plot_label(ev.name))
     return _s_plane(fig, ax, "Closed-loop poles", path)
 
@@ -151,7 +162,7 @@ def heatmap_figure(mu, k, values, path, title: str, box=None, nominal=None, labe
     """A metric over the (mu, k) grid, with the design box and the nominal point marked."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6.5, 5))
-    data = np.asarray(values, dtype=float).T
+    data = _shown(values).T
     mesh = ax.pcolormesh(mu, k, np.ma.masked_invalid(data), shading="auto", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label=label)
     if box is not None:
