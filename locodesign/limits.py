@@ -22,6 +22,7 @@ MAX_MAGNITUDE = 1e12              # |x| of any number (but seeds): beyond it flo
 MAX_RESPONSE_SAMPLES = 20_000     # plotted samples of a response; t_final / [simulation] dt
 MAX_CLOSED_LOOP_STEPS = 10_000    # t_final / dt of an MPC design's closed-loop run
 MAX_HORIZON = 500                 # MPC prediction horizon, samples
+MAX_MPC_WORK = 300_000            # steps x horizon x scenarios of one closed-loop run (about 40 s; shipped: 270,000)
 
 # -- sweeps -------------------------------------------------------------------------------
 MAX_SWEEP_POINTS = 1_000_000      # grid + samples (modal metrics: about 1 s per 10^6 points and design)

@@ -366,9 +366,19 @@ def _check_run_sizes(spec: ProblemSpec) -> None:
                            f"{limits.MAX_RESPONSE_SAMPLES} a response may have", key="simulation.dt")
     for i, d in enumerate(spec.design):
         dt = getattr(d, "dt", None) if d.method == "mpc" else None
-        if dt is not None and sim.t_final / dt > limits.MAX_CLOSED_LOOP_STEPS:
-            raise ProblemError(f"simulation.t_final / dt = {sim.t_final / dt:.3g} steps, more than the "
+        if dt is None:
+            continue
+        steps = sim.t_final / dt
+        if steps > limits.MAX_CLOSED_LOOP_STEPS:
+            raise ProblemError(f"simulation.t_final / dt = {steps:.3g} steps, more than the "
                                f"{limits.MAX_CLOSED_LOOP_STEPS} a closed-loop run may have", key=f"design[{i}].dt")
+        # One QP per step, its size the horizon times the scenarios of a robust (multi-stage) MPC.
+        scenarios = 1 if not getattr(d, "robust", False) else 5 if getattr(d, "scenarios", "grid") == "vertices" else 9
+        work = steps * getattr(d, "horizon", 1) * scenarios
+        if work > limits.MAX_MPC_WORK:
+            raise ProblemError(f"t_final / dt x horizon x scenarios = {steps:.3g} x {getattr(d, 'horizon', 1)} x "
+                               f"{scenarios} = {work:.3g}, more than the {limits.MAX_MPC_WORK} a closed-loop run may "
+                               "cost; shorten simulation.t_final or the horizon", key=f"design[{i}].horizon")
     if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
         sw = spec.sweep
         raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "
