@@ -147,7 +147,7 @@ def cmd_compare(args) -> int:
             for name in args.design:
                 problem.design_spec(name)
         with console.status("designing") as status:
-            result = run_problem(problem, args.design, on_design=status.update)
+            result = run_problem(problem, args.design, on_design=lambda text: status.update(console_text(text)))
             robustness = []
             if problem.sweep is not None:
                 from .sweep import robustness_summary

@@ -77,13 +77,18 @@ def check_out(out: str) -> Path:
                 raise _refuse(f"{entry.name} is in the way: a directory where locodesign writes a file", out)
         _probe(path, out)
     else:
-        ancestor = resolved.parent
-        while not ancestor.exists():
-            ancestor = ancestor.parent
+        ancestor = _existing_ancestor(resolved)
         if not ancestor.is_dir():
             raise _refuse(f"{ancestor} is not a directory", out)
         _probe(ancestor, out)
     return path
+
+
+def _existing_ancestor(path: Path) -> Path:
+    ancestor = path.parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    return ancestor
 
 
 def check_file_target(target: str, key: str) -> Path:
@@ -130,9 +135,9 @@ class publish:
     def __enter__(self) -> Path:
         check_out(self.out_text)
         self.existed = self.out.is_dir()
-        where = self.out if self.existed else self.out.resolve().parent
+        # Missing parents are made only on success: a failed run leaves no empty directories.
+        where = self.out if self.existed else _existing_ancestor(self.out.resolve())
         try:
-            where.mkdir(parents=True, exist_ok=True)
             self.tmp = Path(tempfile.mkdtemp(prefix=f".{self.out.name or 'out'}.", dir=where))
         except OSError as e:
             raise _refuse(f"cannot write there: {e.strerror}", self.out_text) from None
@@ -153,6 +158,7 @@ class publish:
                 umask = os.umask(0)
                 os.umask(umask)
                 os.chmod(self.tmp, 0o777 & ~umask)   # mkdtemp's 0700 is for the temporary directory only
+                self.out.parent.mkdir(parents=True, exist_ok=True)
                 os.rename(self.tmp, self.out)         # one step: the directory appears complete
                 self.tmp = None
                 return

@@ -31,7 +31,7 @@ BASE["design"].append({"name": "place", "method": "place",
 BASE.pop("sweep")   # cheap: compare without the robustness grid (a sweep is mutated back in below)
 SWEEP = {"mu": {"min": 0.001, "max": 0.01, "n": 3}, "k": {"min": 2.5, "max": 10.0, "n": 3}}
 
-ODD_STRINGS = ["", "x\n![leak](/etc/hostname)\ny", "$\\frobnicate$", "[bold]red[/]", "<script>", "a|b", "_hidden",
+ODD_STRINGS = ["", "x\n![leak](/etc/hostname)\ny", "$\\frobnicate$", "[bold]red[/]", "[/]", "x[/bold]", "<script>", "a|b", "_hidden",
                "25", "true", "nan", "-0.3+0.4j", "é\u202e", "x" * 600]
 VALUES = st.one_of(
     st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, 1e300, -1e300, 1e-300, -1.0, 0, 1, -1, 2 ** 62,
