@@ -21,8 +21,11 @@ MAX_MAGNITUDE = 1e12              # |x| of any number (but seeds): beyond it flo
 # -- runs ---------------------------------------------------------------------------------
 MAX_RESPONSE_SAMPLES = 20_000     # plotted samples of a response; t_final / [simulation] dt
 MAX_CLOSED_LOOP_STEPS = 10_000    # t_final / dt of an MPC design's closed-loop run
-MAX_HORIZON = 500                 # MPC prediction horizon, samples
-MAX_MPC_WORK = 300_000            # steps x horizon x scenarios of one closed-loop run (about 40 s; shipped: 270,000)
+MAX_HORIZON = 300                 # MPC prediction horizon, samples
+# One dense QP per step, its cost growing with the square of its size (horizon x scenarios):
+# steps x (horizon x scenarios)^2 of one closed-loop run.  Measured 0.1-0.3 us per unit, so at
+# most about a minute; the costliest shipped design (speed-mpc-robust) is 1.2e8, 18 s.
+MAX_MPC_WORK = 2e8
 
 # -- sweeps -------------------------------------------------------------------------------
 MAX_SWEEP_POINTS = 1_000_000      # grid + samples (modal metrics: about 1 s per 10^6 points and design)

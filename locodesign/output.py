@@ -51,6 +51,11 @@ def _probe(directory: Path, out: str, key: str = "--out") -> None:
 def check_out(out: str) -> Path:
     """Refuse an output directory that cannot (or must not) receive a run's files.
 
+    Parameters
+    ----------
+    out : str
+        The ``--out`` argument as given (it need not exist yet).
+
     Returns
     -------
     Path
@@ -92,7 +97,25 @@ def _existing_ancestor(path: Path) -> Path:
 
 
 def check_file_target(target: str, key: str) -> Path:
-    """Refuse, before any work, a file target that cannot be written (``mpc --json FILE``)."""
+    """Refuse, before any work, a file target that cannot be written (``mpc --json FILE``).
+
+    Parameters
+    ----------
+    target : str
+        The file to be written (it need not exist yet).
+    key : str
+        The option that named it, for the error line.
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ProblemError
+        When ``target`` is empty, a directory, not a regular file, or in a
+        directory that is missing or cannot be written.
+    """
     path = Path(target)
     if not target or path.is_dir():
         raise ProblemError("is a directory, expected a file name" if target else "is empty", key=key,
@@ -106,7 +129,13 @@ def check_file_target(target: str, key: str) -> Path:
 
 
 def write_file(target: str, text: str, key: str) -> None:
-    """Write ``text`` to ``target`` whole: a temporary file beside it, then one rename."""
+    """Write ``text`` to ``target`` whole: a temporary file beside it, then one rename.
+
+    Raises
+    ------
+    ProblemError
+        Naming ``key`` and the system's words, when the file cannot be written.
+    """
     path = Path(target)
     tmp = None
     try:

@@ -374,11 +374,11 @@ def _check_run_sizes(spec: ProblemSpec) -> None:
                                f"{limits.MAX_CLOSED_LOOP_STEPS} a closed-loop run may have", key=f"design[{i}].dt")
         # One QP per step, its size the horizon times the scenarios of a robust (multi-stage) MPC.
         scenarios = 1 if not getattr(d, "robust", False) else 5 if getattr(d, "scenarios", "grid") == "vertices" else 9
-        work = steps * getattr(d, "horizon", 1) * scenarios
-        if work > limits.MAX_MPC_WORK:
-            raise ProblemError(f"t_final / dt x horizon x scenarios = {steps:.3g} x {getattr(d, 'horizon', 1)} x "
-                               f"{scenarios} = {work:.3g}, more than the {limits.MAX_MPC_WORK} a closed-loop run may "
-                               "cost; shorten simulation.t_final or the horizon", key=f"design[{i}].horizon")
+        size = getattr(d, "horizon", 1) * scenarios
+        if steps * size ** 2 > limits.MAX_MPC_WORK:
+            raise ProblemError(f"t_final / dt x (horizon x scenarios)^2 = {steps:.3g} x {size}^2 = "
+                               f"{steps * size ** 2:.3g}, more than the {limits.MAX_MPC_WORK:.3g} a closed-loop run "
+                               "may cost; shorten simulation.t_final or the horizon", key=f"design[{i}].horizon")
     if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
         sw = spec.sweep
         raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "

@@ -81,7 +81,7 @@ BAD_FILES = {
     "MPC horizon 2000": (GOOD_PLANT + '[[design]]\nname = "m"\nmethod = "mpc"\nF_max = 20.0\nhorizon = 2000\n',
                          "design[0].horizon"),
     "robust MPC run too costly": (GOOD_PLANT + "[uncertainty]\nmu = [0.001, 0.01]\nk = [2.5, 10.0]\n"
-                                  '[[design]]\nname = "m"\nmethod = "mpc"\nF_max = 20.0\nhorizon = 500\n'
+                                  '[[design]]\nname = "m"\nmethod = "mpc"\nF_max = 20.0\nhorizon = 200\n'
                                   "robust = true\n", "design[0].horizon"),
     "simulation dt 1e-9": (GOOD_PLANT + LQR + "[simulation]\ndt = 1e-9\n", "simulation.dt"),
     "MPC run of 10^10 steps": (GOOD_PLANT + '[[design]]\nname = "m"\nmethod = "mpc"\nF_max = 20.0\n'
