@@ -2,7 +2,10 @@
 
 Hypothesis mutates problems/paper.toml (cheap designs only): it deletes keys,
 retypes values, puts in nan / inf / 0 / 1e300 / 1e-300, huge arrays and odd
-strings (newlines, Markdown, ``$``), and runs ``eig`` (sometimes ``compare``).
+strings (newlines, Markdown, ``$``), or scales a number by up to 1e6 either
+way (valid but extreme plants and gains, where memory and time ran away), and
+runs ``eig`` on them, and ``compare`` on scaled ones (mostly valid, so the
+whole evaluation and report run).
 Whatever the input: the exit status is 0, 1 or 2, no exception escapes
 ``main``, stderr has at most one ``error:`` line of bounded length, and the
 output directory is complete or absent.  Derandomised, so CI is reproducible;
@@ -30,6 +33,8 @@ BASE["design"].append({"name": "place", "method": "place",
                        "poles": ["-0.35+0.357j", "-0.35-0.357j", -0.5, -0.6]})
 BASE.pop("sweep")   # cheap: compare without the robustness grid (a sweep is mutated back in below)
 SWEEP = {"mu": {"min": 0.001, "max": 0.01, "n": 3}, "k": {"min": 2.5, "max": 10.0, "n": 3}}
+# compare draws seven figures per run: three designs keep it near a second
+COMPARED = dict(BASE, design=[d for d in BASE["design"] if d["name"] in ("paper-gain", "lqr", "place")])
 
 ODD_STRINGS = ["", "x\n![leak](/etc/hostname)\ny", "$\\frobnicate$", "[bold]red[/]", "[/]", "x[/bold]", "<script>", "a|b", "_hidden",
                "25", "true", "nan", "-0.3+0.4j", "é\u202e", "x" * 600]
@@ -54,19 +59,22 @@ def paths(value, prefix=()):
 
 
 @st.composite
-def mutated(draw):
-    doc = json.loads(json.dumps(BASE))
+def mutated(draw, actions=("scale", "set", "scale", "set", "delete"), base=BASE):
+    doc = json.loads(json.dumps(base))
     if draw(st.booleans()):
         doc["sweep"] = json.loads(json.dumps(SWEEP))
     for _ in range(draw(st.integers(1, 3))):
-        spots = [p for p, _ in paths(doc) if p]
+        spots = [p for p, v in paths(doc) if p and (actions != ("scale",) or isinstance(v, (int, float)))]
         path = draw(st.sampled_from(spots))
         parent = doc
         for part in path[:-1]:
             parent = parent[part]
-        action = draw(st.sampled_from(["set", "set", "set", "delete"]))
+        action = draw(st.sampled_from(actions))
+        value = parent[path[-1]]
         if action == "delete":
             del parent[path[-1]]
+        elif action == "scale" and isinstance(value, (int, float)) and not isinstance(value, bool):
+            parent[path[-1]] = value * draw(st.sampled_from([1e-6, 1e-3, 0.1, 10.0, 1e3, 1e6, -1.0, 0.0]))
         else:
             parent[path[-1]] = draw(VALUES)
     return doc
@@ -117,8 +125,18 @@ FUZZ = settings(max_examples=70, deadline=None, derandomize=True, database=None,
 
 
 @FUZZ
-@given(doc=mutated(), command=st.sampled_from(["eig"] * 14 + ["compare"]))
-def test_mutated_problem_files_never_crash(tmp_path_factory, doc, command):
+@given(doc=mutated())
+def test_mutated_problem_files_never_crash(tmp_path_factory, doc):
+    check_command(tmp_path_factory, doc, "eig")
+
+
+@settings(FUZZ, max_examples=4)
+@given(doc=mutated(actions=("scale",), base=COMPARED))
+def test_scaled_problem_files_are_compared_or_refused(tmp_path_factory, doc):
+    check_command(tmp_path_factory, doc, "compare")
+
+
+def check_command(tmp_path_factory, doc, command):
     tmp = tmp_path_factory.mktemp("fuzz")
     path = tmp / "problem.toml"
     path.write_text(toml_text(doc))
@@ -149,19 +167,23 @@ def test_command_line_misuse_never_crashes(tmp_path_factory, argv):
     assert "Traceback" not in err and len([x for x in err.splitlines() if x.startswith("error:")]) <= 1
 
 
-@pytest.mark.parametrize("template", [
-    "x\n![leak]({path})\ny", "![x]({path})", "<img src=\"{path}\">", "[a]({path})", "![leak]({relative})",
-])
-def test_a_report_never_contains_a_file_named_in_the_problem(tmp_path, template):
+LEAKS = ["x\n![leak]({path})\ny", "![x]({path})", "<img src=\"{path}\">", "[a]({path})", "![leak]({relative})",
+         "$![m]({path})$", "![leak](file://{path})"]
+
+
+def test_a_report_never_contains_a_file_named_in_the_problem(tmp_path):
     secret = tmp_path / "secret.txt"
     secret.write_text("TOPSECRET-6f1c2a9e-do-not-embed\n")
     work = tmp_path / "work"
     work.mkdir()
-    name = template.format(path=secret, relative="../secret.txt")
-    problem = work / "p.toml"
-    problem.write_text(toml_text({"plant": BASE["plant"], "design": [
-        {"name": name, "method": "output-feedback", "gain": 30.5},
-        {"name": name + " 2", "method": "lqr", "Q": [10.0, 1.0, 10.0, 1.0], "R": 0.01}]}))
+    (work / "secret.txt").write_bytes(secret.read_bytes())   # where "../secret.txt" from the output lands
+    names = [t.format(path=secret, relative="../secret.txt") for t in LEAKS]
+    names = [" ".join(names[i::3]) for i in range(3)]   # three designs carry every leak
+    designs = [{"name": n, "method": "output-feedback", "gain": 30.5 + i} for i, n in enumerate(names)]
+    designs.append({"name": LEAKS[0].format(path=secret) + " lqr", "method": "lqr", "Q": [10.0, 1.0, 10.0, 1.0],
+                    "R": 0.01})
+    problem = work / "![leak](secret.txt).toml"   # the file name is problem-file text too (the report's title)
+    problem.write_text(toml_text({"plant": BASE["plant"], "design": designs}))
     out = work / "out"
     code, err = run(["compare", str(problem), "--out", str(out)])
     assert code == 0, err
