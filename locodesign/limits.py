@@ -31,6 +31,7 @@ MAX_MPC_WORK = 2e8
 MAX_SWEEP_POINTS = 1_000_000      # grid + samples (modal metrics: about 1 s per 10^6 points and design)
 MAX_RESPONSE_SWEEP_POINTS = 50_000   # points x linear designs with responses = true (about 1.5 ms each)
 MAX_CLOSED_LOOP_SWEEP_POINTS = 1_000  # points x MPC designs (three closed-loop runs each, about 0.25 s)
+MAX_CLOSED_LOOP_SWEEP_WORK = 1.5e9    # points x MAX_MPC_WORK units of each MPC design (bench's 8 x 8: 9.6e7)
 MAX_WORKERS = 64                  # --workers: local worker processes
 
 # -- sizes locodesign picks itself -----------------------------------------------------------

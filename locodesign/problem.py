@@ -372,13 +372,19 @@ def _check_run_sizes(spec: ProblemSpec) -> None:
         if steps > limits.MAX_CLOSED_LOOP_STEPS:
             raise ProblemError(f"simulation.t_final / dt = {steps:.3g} steps, more than the "
                                f"{limits.MAX_CLOSED_LOOP_STEPS} a closed-loop run may have", key=f"design[{i}].dt")
-        # One QP per step, its size the horizon times the scenarios of a robust (multi-stage) MPC.
-        scenarios = 1 if not getattr(d, "robust", False) else 5 if getattr(d, "scenarios", "grid") == "vertices" else 9
-        size = getattr(d, "horizon", 1) * scenarios
-        if steps * size ** 2 > limits.MAX_MPC_WORK:
-            raise ProblemError(f"t_final / dt x (horizon x scenarios)^2 = {steps:.3g} x {size}^2 = "
-                               f"{steps * size ** 2:.3g}, more than the {limits.MAX_MPC_WORK:.3g} a closed-loop run "
-                               "may cost; shorten simulation.t_final or the horizon", key=f"design[{i}].horizon")
+        work = closed_loop_work(d, sim.t_final)
+        if work > limits.MAX_MPC_WORK:
+            raise ProblemError(f"t_final / dt x (horizon x scenarios)^2 = {work:.3g}, more than the "
+                               f"{limits.MAX_MPC_WORK:.3g} a closed-loop run may cost; shorten simulation.t_final "
+                               "or the horizon", key=f"design[{i}].horizon")
+
+
+def closed_loop_work(spec, t_final: float) -> float:
+    """The cost of one closed-loop run of an MPC spec, in the units of ``MAX_MPC_WORK``:
+    one dense QP per step, its size the horizon times the scenarios of a robust
+    (multi-stage) MPC, its cost growing with the square of that size."""
+    scenarios = 1 if not getattr(spec, "robust", False) else 5 if getattr(spec, "scenarios", "grid") == "vertices" else 9
+    return t_final / spec.dt * (getattr(spec, "horizon", 1) * scenarios) ** 2
     if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
         sw = spec.sweep
         raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "

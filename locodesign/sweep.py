@@ -297,6 +297,13 @@ def check_size(problem, specs) -> int:
         raise ProblemError(f"{size} for {closed_loop} MPC designs: {points * closed_loop} closed-loop design-points, "
                            f"more than the {limits.MAX_CLOSED_LOOP_SWEEP_POINTS} allowed; use a coarser grid or "
                            "--design", key="sweep", file=problem.path)
+    from .problem import closed_loop_work
+
+    work = points * sum(closed_loop_work(s, problem.simulation.t_final) for s in specs if s.method == "mpc")
+    if work > limits.MAX_CLOSED_LOOP_SWEEP_WORK:
+        raise ProblemError(f"{size}: the MPC designs' closed-loop runs cost {work:.3g} units (points x steps x "
+                           f"(horizon x scenarios)^2), more than the {limits.MAX_CLOSED_LOOP_SWEEP_WORK:.3g} allowed; "
+                           "use a coarser grid, a shorter t_final or --design", key="sweep", file=problem.path)
     metrics = len(MODAL_METRICS) + (len(RESPONSE_METRICS) + 1 if sw.responses else 0)
     need = points * n_designs * metrics * 8 * 3            # arrays, their JSON lists, figures
     available = _available_memory()
@@ -455,7 +462,7 @@ class _Runner:
                 self._saved_env = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
                 os.environ.update({v: "1" for v in BLAS_THREAD_VARIABLES})
                 self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                                initializer=_ignore_sigint)
+                                                initializer=_worker_init)
             return ("pool", self.pool.submit(fn, *args))
         return ("value", fn(*args))
 
@@ -482,11 +489,15 @@ class _Runner:
             self.client.close()
 
 
-def _ignore_sigint():
-    """Worker initialiser: Ctrl-C is the parent's to handle (one message, no traceback per worker)."""
+def _worker_init():
+    """Worker initialiser: Ctrl-C is the parent's to handle (one message, no traceback per
+    worker), and numerical warnings stay quiet as in the parent (a point's nan is its result)."""
     import signal
+    import warnings
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    warnings.simplefilter("ignore")
+    np.seterr(all="ignore")
 
 
 _SCHEDULER_ADDRESS = re.compile(r"^tcp://(?P<host>[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252})|\[[0-9A-Fa-f:.]+\]):"

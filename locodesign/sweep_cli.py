@@ -85,11 +85,14 @@ def run_sweep_command(args, problem, console) -> int:
 
     from .output import publish
     from .errors import ProblemError
-    from .sweep import run_sweep
+    from .sweep import check_scheduler, check_size, run_sweep
 
     if problem.sweep is None:
         raise ProblemError("the problem has no [sweep] section (mu = {min, max, n}, k = {min, max, n})",
                            key="sweep", file=problem.path)
+    check_size(problem, [problem.design_spec(n) for n in args.design] if args.design else list(problem.designs))
+    if args.scheduler is not None:
+        check_scheduler(args.scheduler)
     with publish(args.out) as tmp:   # checked before any work; nothing is left behind on failure
         with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
                       TimeRemainingColumn(), console=console, transient=True) as bar:
