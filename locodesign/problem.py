@@ -360,6 +360,10 @@ def _check_sizes(value, key: str) -> None:
 
 def _check_run_sizes(spec: ProblemSpec) -> None:
     """Caps on the samples and steps that the run settings ask for (see :mod:`locodesign.limits`)."""
+    if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
+        sw = spec.sweep
+        raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "
+                           f"{limits.MAX_SWEEP_POINTS} a sweep may have", key="sweep")
     sim = spec.simulation
     if sim.dt is not None and sim.t_final / sim.dt > limits.MAX_RESPONSE_SAMPLES:
         raise ProblemError(f"t_final / dt = {sim.t_final / sim.dt:.3g} samples, more than the "
@@ -385,10 +389,6 @@ def closed_loop_work(spec, t_final: float) -> float:
     (multi-stage) MPC, its cost growing with the square of that size."""
     scenarios = 1 if not getattr(spec, "robust", False) else 5 if getattr(spec, "scenarios", "grid") == "vertices" else 9
     return t_final / spec.dt * (getattr(spec, "horizon", 1) * scenarios) ** 2
-    if spec.sweep is not None and spec.sweep.points > limits.MAX_SWEEP_POINTS:
-        sw = spec.sweep
-        raise ProblemError(f"{sw.mu.n} x {sw.k.n} grid + {sw.samples} samples = {sw.points} points, more than the "
-                           f"{limits.MAX_SWEEP_POINTS} a sweep may have", key="sweep")
 
 
 def _check_against_plant(spec: ProblemSpec, plant: Plant) -> None:
