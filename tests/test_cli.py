@@ -298,3 +298,13 @@ def test_a_failed_evaluation_carries_no_passed_certificate():
     ev = _safe_evaluate(d, {})
     assert ev.status == "failed" and not ev.design.certificate.passed
     assert "run crashed" in ev.design.certificate.notes and "run crashed" in ev.design.message
+
+
+def test_poles_far_apart_are_not_repeats():
+    # Repeats are judged relative to each pole's own size, not the largest pole's:
+    # -1e5 beside -1, -2, -3 is no repeat (a 1e-12 * 1e5 tolerance made them "repeated 3 times").
+    from locodesign.problem import parse_poles
+
+    assert len(parse_poles([-1e5, -1, -2, -3], 4, 1)) == 4
+    with pytest.raises(ValueError, match="repeated 2 times"):
+        parse_poles([-1e5, -1, -1, -3], 4, 1)
