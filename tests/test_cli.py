@@ -267,15 +267,12 @@ def test_compare_reports_every_status_when_no_design_is_ok(tmp_path, capsys, des
     assert (out / "report.html").stat().st_size > 0 and not (out / "each_design.png").exists()
 
 
-def test_a_huge_gain_keeps_the_slow_pair_oscillatory(capsys):
+def test_a_huge_gain_keeps_the_slow_pair_oscillatory(tmp_path, capsys):
     # gain 1e10 pins the engine; the car still swings at sqrt(k/M2) = 0.447 rad/s with damping
     # mu g / (2 * 0.447) = 0.0219 (closed form), which is not a rigid-body mode.
-    path = PROBLEMS.parent / "tests" / "_gain.toml"
-    try:
-        path.write_text(GOOD_PLANT + '[[design]]\nname = "g"\nmethod = "output-feedback"\ngain = 1e10\n')
-        assert main(["eig", str(path), "--json"]) == 0
-    finally:
-        path.unlink()
+    path = tmp_path / "gain.toml"
+    path.write_text(GOOD_PLANT + '[[design]]\nname = "g"\nmethod = "output-feedback"\ngain = 1e10\n')
+    assert main(["eig", str(path), "--json"]) == 0
     eigen = json.loads(capsys.readouterr().out)["designs"][0]["eigen"]
     assert [e["kind"] for e in eigen].count("rigid-body") == 1
     pair = [e for e in eigen if e["kind"] == "oscillatory"]
