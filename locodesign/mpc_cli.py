@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 
 from .errors import ProblemError
 from .report.results import jsonable
+from .report.text import console_text
 
 
 def run_mpc_command(args, problem, console) -> int:
@@ -30,14 +30,14 @@ def run_mpc_command(args, problem, console) -> int:
     for value, name in ((args.mu, "--mu"), (args.k, "--k")):
         if value is not None and not value > 0:
             raise ProblemError(f"must be > 0, got {value}", key=name)
-    if args.json_file:
-        target = Path(args.json_file)
-        if target.is_dir() or not target.resolve().parent.is_dir():
-            raise ProblemError("is not a file in an existing directory", key="--json", file=str(target))
+    if args.json_file is not None:
+        from .output import check_file_target
+
+        check_file_target(args.json_file, "--json")   # before the run, not after it
 
     design = safe_design(spec, problem)
     if design.status != "ok":
-        console.print(f"[bold]{spec.name}[/]: {design.status}: {design.message}")
+        console.print(f"[bold]{console_text(spec.name)}[/]: {design.status}: {console_text(design.message)}")
         return 1
     policy = design.controller
     plant = problem.plant.with_parameters(mu=args.mu, k=args.k)
@@ -51,7 +51,7 @@ def run_mpc_command(args, problem, console) -> int:
 
     limits = ", ".join(f"{lo:g} <= F{i + 1} <= {hi:g} N" if plant.n_inputs > 1 else f"{lo:g} <= F <= {hi:g} N"
                        for i, (lo, hi) in enumerate(zip(policy.F_min, policy.F_max)))
-    table = Table(title=f"{spec.name}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, {limits}, "
+    table = Table(title=f"{console_text(spec.name)}: {spec.backend} MPC, dt = {spec.dt} s, horizon {spec.horizon}, {limits}, "
                         f"plant mu = {plant.mu:g}, k = {plant.k:g}" + (f", grade {sim.grade:g}" if sim.grade else ""),
                   title_justify="left")
     table.add_column("quantity")
@@ -93,8 +93,8 @@ def run_mpc_command(args, problem, console) -> int:
                 "fallback_steps": run.fallback_steps, "failed_step": run.failed_step, "message": run.message,
                 "F_min": policy.F_min, "F_max": policy.F_max,
                 "plant": {"mu": plant.mu, "k": plant.k, "grade": sim.grade}}
-        tmp = Path(str(args.json_file) + ".tmp")
-        tmp.write_text(json.dumps(jsonable(data), allow_nan=False) + "\n")
-        tmp.replace(args.json_file)
-        console.print(f"wrote {args.json_file}")
+        from .output import write_file
+
+        write_file(args.json_file, json.dumps(jsonable(data), allow_nan=False) + "\n", "--json")
+        console.print(f"wrote {console_text(args.json_file)}")
     return 0 if run.ok and not task_missed else 1
