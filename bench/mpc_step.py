@@ -1,6 +1,13 @@
-"""Time per closed-loop MPC step on the paper plant (dt = 0.1 s, horizon 50, |F| <= 20 N, 200 steps),
-every backend in one process, with the floor beside them: raw DAQP (its own Python package, no
-wrapper) on the same condensed QP, and applying the unconstrained LQR gain.
+"""Time per closed-loop MPC step, every backend in one process, with the floor beside them.
+
+Two tasks on the paper plant, dt = 0.1 s, horizon 50:
+- regulation from x0 = [0.5, 0.2, -0.5, -0.2] with |F| <= 20 N (200 steps; the limit is active at first);
+- the speed task from rest to v_ref = 1 m/s with |F| <= 5 N, |dF| <= 0.5 N per step and the coupler
+  deflection soft-limited to 0.3 m (600 steps), offset-free;
+each by the daqp, casadi and cvxpy backends and multi-stage over the 3 x 3 grid of the box (9 scenarios).
+The floor is raw DAQP (``daqp.solve``, its own Python package, set up afresh per call as CasADi's
+plugin does) on the very QP of each step of the daqp run; the ratios to it are the wrappers' cost.
+Recovered and fallback steps (a second solver, the shifted plan) are counted per run.
 
 Run:  python bench/mpc_step.py
 """
@@ -10,87 +17,95 @@ from __future__ import annotations
 import json
 import statistics
 import time
+from ctypes import c_int
 
 import numpy as np
 
 import locodesign as ld
-from locodesign.mpc.closed_loop import simulate
 from locodesign.problem import MpcSpec
 
-X0 = np.array([0.5, 0.2, -0.5, -0.2])     # saturates |F| <= 20 N for the first samples
-STEPS_T = 20.0                            # 200 steps of 0.1 s
+X0 = np.array([0.5, 0.2, -0.5, -0.2])
+BOX = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
+REGULATION = dict(F_max=20.0, Q=[10.0, 1.0, 10.0, 1.0], R=0.01)
+SPEED = dict(F_max=5.0, dF_max=0.5, deflection_max=0.3, v_ref=1.0, R=0.01)
 
 
-def spec(**kw):
-    return MpcSpec(name="m", method="mpc", dt=0.1, horizon=50, F_max=20.0, Q=[10.0, 1.0, 10.0, 1.0], R=0.01, **kw)
+def build(task: dict, **kw):
+    spec = MpcSpec(name="m", method="mpc", dt=0.1, horizon=50, **task, **kw)
+    start = time.perf_counter()
+    design = ld.run_design(spec, ld.Plant.paper(), BOX)
+    return design.controller, time.perf_counter() - start
 
 
-def step_times(design, plant):
-    run = simulate(design.controller.controller, plant, plant, X0, STEPS_T, 0.1, F_max=20.0)
-    assert run.ok, run.message
-    return statistics.median(run.solve_time), run
+def run(policy, t_final):
+    start = np.zeros(4) if policy.v_ref is not None else X0
+    result = policy.simulate(ld.Plant.paper(), start, t_final)
+    assert result.ok, result.message
+    return result
 
 
-def raw_daqp(qp, run):
-    """The same QP straight into daqp's own Python interface: the floor under any wrapper."""
+def raw_daqp(policy, result) -> float:
+    """Median time of ``daqp.solve`` on the QP of every step of ``result`` (same states, same estimates)."""
     import daqp
-    from ctypes import c_int
 
-    n = qp.H.shape[0]
-    H = np.ascontiguousarray(qp.H)
-    A = np.zeros((0, n))
-    sense = np.zeros(n, dtype=c_int)
+    from locodesign.mpc.backends import DAQP_SETTINGS, _daqp_bounds
+
+    qp = policy.qp
+    H, A = np.ascontiguousarray(qp.H), np.ascontiguousarray(qp.A)
+    sense = np.zeros(len(qp.lbx) + len(qp.lba0), dtype=c_int)
+    controller = policy.new_controller()      # replays the observer along the run
     times = []
-    moves = []
-    F_prev = np.zeros(1)
-    for x, F in zip(run.x, run.F):
-        f = qp.G @ qp.theta(x, F_prev)
-        start = time.perf_counter()
-        w, fval, flag, info = daqp.solve(H, f, A, qp.ubx.copy(), qp.lbx.copy(), sense)
-        times.append(time.perf_counter() - start)
-        assert flag == 1, flag
-        moves.append(w[0] * qp.F_scale)
-        F_prev = F
-    return statistics.median(times), float(np.abs(np.array(moves) - run.F[:, 0]).max())
+    for k, x in enumerate(result.x):
+        d = None if controller.observer is None else controller.observer.update(x)
+        theta = qp.theta(x, result.F[k - 1] if k else np.zeros(1), d)
+        lba, uba = qp.bounds(theta)
+        upper, lower = _daqp_bounds(qp, lba, uba)
+        g = qp.G @ theta
+        t0 = time.perf_counter()
+        _, _, flag, _ = daqp.solve(H, g, A, upper, lower, sense.copy(), **DAQP_SETTINGS)
+        times.append(time.perf_counter() - t0)
+        if controller.observer is not None:
+            controller.observer.applied(result.F[k])
+    return statistics.median(times)
 
 
 def main() -> None:
     import casadi  # noqa: F401  (import the libraries first: "build" times the controller, not the imports)
     import cvxpy  # noqa: F401
 
-    plant = ld.Plant.paper()
-    box = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
-    out = {}
-    start = time.perf_counter()
-    mpc_casadi = ld.run_design(spec(backend="casadi"), plant)
-    out["casadi_build_s"] = time.perf_counter() - start
-    out["casadi_step_s"], run = step_times(mpc_casadi, plant)
-    start = time.perf_counter()
-    cvx = ld.run_design(spec(backend="cvxpy"), plant)
-    out["cvxpy_build_s"] = time.perf_counter() - start
-    out["cvxpy_step_s"], _ = step_times(cvx, plant)
-    start = time.perf_counter()
-    robust = ld.run_design(spec(backend="casadi", robust=True), plant, box)
-    out["robust9_build_s"] = time.perf_counter() - start
-    out["robust9_step_s"], _ = step_times(robust, plant)
-    out["daqp_floor_step_s"], floor_diff = raw_daqp(mpc_casadi.controller.controller.qp, run)
-    K = mpc_casadi.K
-    start = time.perf_counter()
-    for x in run.x:
-        _ = -K @ x
-    out["lqr_gain_step_s"] = (time.perf_counter() - start) / len(run.x)
-    print(f"paper plant, dt = 0.1 s, horizon 50, |F| <= 20 N, {len(run.x)} steps from x0 = {X0.tolist()} "
-          "(median time per step)")
-    print(f"  CasADi conic + DAQP          {out['casadi_step_s'] * 1e3:8.4f} ms   (build {out['casadi_build_s']:.3f} s)")
-    print(f"  CVXPY DPP + OSQP             {out['cvxpy_step_s'] * 1e3:8.4f} ms   (build {out['cvxpy_build_s']:.3f} s)")
-    print(f"  robust multi-stage, 9 scen.  {out['robust9_step_s'] * 1e3:8.4f} ms   (build {out['robust9_build_s']:.3f} s)")
-    print(f"  raw DAQP on the same QP      {out['daqp_floor_step_s'] * 1e3:8.4f} ms   (max move difference "
-          f"{floor_diff:.1e} N)")
-    print(f"  unconstrained LQR gain       {out['lqr_gain_step_s'] * 1e3:8.4f} ms")
-    print(f"  ratios to the DAQP floor: casadi {out['casadi_step_s'] / out['daqp_floor_step_s']:.1f}, "
-          f"cvxpy {out['cvxpy_step_s'] / out['daqp_floor_step_s']:.1f}, "
-          f"robust9 {out['robust9_step_s'] / out['daqp_floor_step_s']:.1f}")
-    print(json.dumps({k: round(v, 7) for k, v in out.items()}))
+    out, rows = {}, []
+    for task_name, task, t_final in (("regulation", REGULATION, 20.0), ("speed", SPEED, 60.0)):
+        for label, kw in (("daqp", dict(backend="daqp")), ("casadi", dict(backend="casadi")),
+                          ("cvxpy", dict(backend="cvxpy")), ("robust9_daqp", dict(backend="daqp", robust=True)),
+                          ("robust9_casadi", dict(backend="casadi", robust=True))):
+            policy, build_s = build(task, **kw)
+            result = run(policy, t_final)
+            key = f"{task_name}_{label}"
+            out[f"{key}_step_s"] = statistics.median(result.solve_time)
+            out[f"{key}_max_step_s"] = float(result.solve_time.max())
+            out[f"{key}_recovered_steps"] = result.recovered_steps
+            out[f"{key}_fallback_steps"] = result.fallback_steps
+            out[f"{key}_build_s"] = build_s
+            rows.append((key, out[f"{key}_step_s"], out[f"{key}_max_step_s"], result.recovered_steps,
+                         result.fallback_steps, build_s, len(result.t)))
+            if label in ("daqp", "robust9_daqp"):
+                out[f"{task_name}_{'robust9_' if 'robust' in label else ''}daqp_floor_step_s"] = raw_daqp(policy, result)
+        floor = out[f"{task_name}_daqp_floor_step_s"]
+        for label in ("daqp", "casadi", "cvxpy"):
+            out[f"{task_name}_{label}_over_floor"] = out[f"{task_name}_{label}_step_s"] / floor
+        robust_floor = out[f"{task_name}_robust9_daqp_floor_step_s"]
+        for label in ("robust9_daqp", "robust9_casadi"):
+            out[f"{task_name}_{label}_over_floor"] = out[f"{task_name}_{label}_step_s"] / robust_floor
+    print("paper plant, dt = 0.1 s, horizon 50; median and max time per closed-loop step")
+    print(f"  {'design':24s} {'median ms':>10s} {'max ms':>9s} {'recovered':>9s} {'plan':>5s} {'build s':>8s} {'steps':>6s}")
+    for key, med, mx, rec, fb, b, n in rows:
+        print(f"  {key:24s} {med * 1e3:10.4f} {mx * 1e3:9.3f} {rec:9d} {fb:5d} {b:8.3f} {n:6d}")
+    for task_name in ("regulation", "speed"):
+        print(f"  {task_name}: raw DAQP floor {out[f'{task_name}_daqp_floor_step_s'] * 1e3:.4f} ms "
+              f"(9 scenarios: {out[f'{task_name}_robust9_daqp_floor_step_s'] * 1e3:.4f} ms); ratios: "
+              + ", ".join(f"{b} {out[f'{task_name}_{b}_over_floor']:.2f}"
+                          for b in ("daqp", "casadi", "cvxpy", "robust9_daqp", "robust9_casadi")))
+    print(json.dumps({k: round(v, 7) if isinstance(v, float) else v for k, v in out.items()}))
 
 
 if __name__ == "__main__":

@@ -146,13 +146,16 @@ def cmd_compare(args) -> int:
         if args.design:
             for name in args.design:
                 problem.design_spec(name)
-        with console.status("designing") as status:
-            result = run_problem(problem, args.design, on_design=lambda text: status.update(console_text(text)))
+        from .progress import Progress
+
+        n_designs = len(args.design) if args.design else len(problem.designs)
+        with Progress("compare", total=2 * n_designs + (problem.sweep is not None)) as progress:
+            result = run_problem(problem, args.design, on_design=progress.phase)
             robustness = []
             if problem.sweep is not None:
                 from .sweep import robustness_summary
 
-                status.update("robustness over the [sweep] grid")
+                progress.phase("robustness over the [sweep] grid")
                 robustness = robustness_summary(problem, result.evaluations)
         written = write_compare(result, tmp, robustness=robustness)
     print_comparison(console, result)

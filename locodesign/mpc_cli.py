@@ -12,8 +12,9 @@ from .report.text import console_text
 
 
 def run_mpc_command(args, problem, console) -> int:
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
+
+    from .progress import Progress
 
     from .runner import safe_design
 
@@ -43,11 +44,9 @@ def run_mpc_command(args, problem, console) -> int:
     plant = problem.plant.with_parameters(mu=args.mu, k=args.k)
     x0 = policy.task_start(problem.x0)
     sim = problem.simulation
-    with Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total} steps"),
-                  TimeRemainingColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(f"closed loop {spec.name}", total=int(round(sim.t_final / spec.dt)) + 1)
-        run = policy.simulate(plant, x0, sim.t_final, grade=sim.grade,
-                              progress=lambda k, n: bar.update(task, completed=k))
+    steps = int(round(sim.t_final / spec.dt)) + 1
+    with Progress(f"closed loop {spec.name}", total=steps, unit="steps", interval=2.0) as progress:
+        run = policy.simulate(plant, x0, sim.t_final, grade=sim.grade, progress=lambda k, n: progress.update(k + 1))
 
     limits = ", ".join(f"{lo:g} <= F{i + 1} <= {hi:g} N" if plant.n_inputs > 1 else f"{lo:g} <= F <= {hi:g} N"
                        for i, (lo, hi) in enumerate(zip(policy.F_min, policy.F_max)))

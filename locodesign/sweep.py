@@ -237,7 +237,23 @@ def _peak_batch(y):
 
 
 # -- chunks: the unit of work that runs anywhere -------------------------------------------------
+def one_blas_thread(fn):
+    """Run ``fn`` with one BLAS thread: the same arithmetic in this process, in local workers and on a
+    Dask cluster (a BLAS call may sum in another order with another thread count)."""
+    from functools import wraps
+
+    @wraps(fn)
+    def wrapper(*args, **kwargs):
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(limits=1, user_api="blas"):
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
 @lru_cache(maxsize=8)
+@one_blas_thread
 def _design_in_process(path: str, name: str):
     from .problem import load_problem
     from .runner import safe_design
@@ -247,6 +263,7 @@ def _design_in_process(path: str, name: str):
     return problem, spec, safe_design(spec, problem)
 
 
+@one_blas_thread
 def evaluate_chunk(path: str, name: str, mus, ks, responses: bool = True) -> dict:
     """Metrics of design ``name`` of the problem at ``path`` at the points (mus[i], ks[i]).
 
@@ -386,7 +403,9 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     for spec in specs:
         problem_, spec_, design = _design_in_process(path, spec.name)
         status[spec.name] = design.status
-        if design.status == "ok" and design.controller is None and scheduler is None:
+        # Linear designs are vectorised here whatever runs the chunks: one code path, so the
+        # numbers do not depend on where the sweep ran.
+        if design.status == "ok" and design.controller is None:
             jobs.append((spec.name, "vectorised", None))
         else:
             step = max(1, chunk_points)
@@ -436,6 +455,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     return SweepResult(mus, ks, designs, samples, sample_metrics, status, failures, len(points))
 
 
+@one_blas_thread
 def _vectorised(path, name, mus, ks, samples, responses):
     problem, spec, design = _design_in_process(path, name)
     K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K

@@ -83,8 +83,9 @@ def file_stems(names: list[str]) -> dict[str, str]:
 
 
 def run_sweep_command(args, problem, console) -> int:
-    from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.table import Table
+
+    from .progress import Progress
 
     from .output import publish
     from .errors import ProblemError
@@ -97,11 +98,8 @@ def run_sweep_command(args, problem, console) -> int:
     if args.scheduler is not None:
         check_scheduler(args.scheduler)
     with publish(args.out) as tmp:   # checked before any work; nothing is left behind on failure
-        with Progress(TextColumn("sweep"), BarColumn(), TextColumn("{task.completed}/{task.total} chunks"),
-                      TimeRemainingColumn(), console=console, transient=True) as bar:
-            task = bar.add_task("sweep", total=None)
-            result = run_sweep(problem, args.design, args.workers, args.scheduler,
-                               progress=lambda done, total: bar.update(task, completed=done, total=total))
+        with Progress("sweep", unit="chunks") as progress:
+            result = run_sweep(problem, args.design, args.workers, args.scheduler, progress=progress.update)
         written = write_sweep(result, problem, tmp)
     table = Table(title=f"worst case over the sweep grid ({len(result.mu)} x {len(result.k)} points)",
                   title_justify="left")

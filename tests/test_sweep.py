@@ -76,20 +76,35 @@ def test_robust_lmi_design_is_in_its_region_on_every_grid_point(tmp_path):
     assert not np.all(result.designs["region-nominal"]["in_region"] == 1.0)   # why robust = true exists
 
 
-def test_dask_and_local_runs_give_identical_results(tmp_path):
+SWEEP_RTOL = 1e-9   # docs/usage.md, "Determinism": how far two runs of one sweep may differ
+
+
+def assert_same_sweep(a, b):
+    """Every metric of every design equal to SWEEP_RTOL (NaN where the other is NaN, inf where inf)."""
+    for part in ("designs", "sample_metrics"):
+        A, B = getattr(a, part), getattr(b, part)
+        assert A.keys() == B.keys()
+        for name in A:
+            assert A[name].keys() == B[name].keys()
+            for metric, values in A[name].items():
+                np.testing.assert_allclose(np.asarray(values, dtype=float), np.asarray(B[name][metric], dtype=float),
+                                           rtol=SWEEP_RTOL, atol=0, equal_nan=True, err_msg=f"{name} {metric}")
+
+
+def test_one_worker_two_workers_and_dask_give_the_same_sweep(tmp_path):
     from dask.distributed import LocalCluster
 
     problem = write_problem(tmp_path, "force-limited.toml",
                             "mu = { min = 0.001, max = 0.01, n = 2 }\nk = { min = 2.5, max = 10.0, n = 2 }\n"
-                            "samples = 2\n", designs=["mpc-casadi"])
+                            "samples = 2\n", designs=["mpc-casadi", "lqr-clipped"])
     problem = ld.load_problem(problem.path)
-    local = run_sweep(problem, workers=1, chunk_points=3)
+    one = run_sweep(problem, workers=1, chunk_points=3)
+    two = run_sweep(problem, workers=2, chunk_points=3)
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
         remote = run_sweep(problem, scheduler=cluster.scheduler_address, chunk_points=3)
-    for metric, values in local.designs["mpc-casadi"].items():
-        assert np.array_equal(values, remote.designs["mpc-casadi"][metric], equal_nan=True), metric
-    for metric, values in local.sample_metrics["mpc-casadi"].items():
-        assert np.array_equal(values, remote.sample_metrics["mpc-casadi"][metric], equal_nan=True), metric
+    assert all(s == "ok" for s in one.status.values())
+    assert_same_sweep(one, two)
+    assert_same_sweep(one, remote)
 
 
 def test_a_grid_too_big_for_memory_is_refused_before_any_work(tmp_path, capsys):

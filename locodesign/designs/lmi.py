@@ -45,6 +45,7 @@ Q_FLOOR = 0.01       # Q >= Q_FLOOR I fixes the scale of the homogeneous LMIs (1
 EPS = 1e-6 * Q_FLOOR # strictness margin of "< 0" LMIs, on the same scale
 LMI_TOL = 1e-7       # largest eigenvalue a "<= 0" block may have in the numpy re-check
 N_RANDOM_CHECK = 2000
+POLISH_STEPS = 3     # Kleinman steps that may polish the CVXPY LQR gain (quadratic convergence)
 HINF_RELAX = 1.005   # H-infinity designs sit 0.5 % above the infimum gamma, as hinfsyn's suboptimal mode
 
 
@@ -486,10 +487,15 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     Riccati P (see :mod:`.lqr`); the primal ``W Q^-1`` is compared with it.
     Solved at gap tolerance 1e-10; if K is then further than 1e-8 from
     stationarity in the numpy Riccati check (an ill-conditioned P, cond > 1e4),
-    solved once more at 1e-12, where Clarabel may say "optimal_inaccurate":
-    ``lqr`` keeps that answer only if it passes the check.
+    solved once more at 1e-12, where Clarabel may say "optimal_inaccurate".
+    If the check still fails (about 1 random plant in 400 of the test family:
+    gain residual 4e-6), the interior-point answer is polished as OSQP polishes
+    its own: Kleinman's Newton step (P from the closed-loop Lyapunov equation of
+    K, then K = R^-1 B'P), at most ``POLISH_STEPS`` times; the steps taken and
+    the unpolished residual are reported, and ``lqr`` keeps the answer only if
+    it passes the check.
     """
-    from .lqr import riccati_certificate
+    from .lqr import lyapunov, riccati_certificate
 
     problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
     for tol in (1e-10, 1e-12):
@@ -502,5 +508,13 @@ def lqr_by_h2_lmi(A, B, Qx, R):
         if check.passed and check.checks["gain_residual"] <= 1e-8:
             break
     primal_dual = float(np.abs(K - result.K).max() / max(np.abs(K).max(), 1e-300))
+    unpolished = check.checks.get("gain_residual", float("nan"))
+    steps = 0
+    while not check.passed and steps < POLISH_STEPS and check.checks.get("spectral_abscissa", 1.0) < 0:
+        Acl = A - B @ K
+        K = np.linalg.solve(R, B.T @ lyapunov(Acl, Qx + K.T @ R @ K))
+        check = riccati_certificate(A, B, Qx, R, K)
+        steps += 1
     return K, result.solver, {"h2_cost": result.cost, "primal_dual_gain_difference": primal_dual,
+                              "newton_polish_steps": steps, "unpolished_gain_residual": unpolished,
                               "lmi_max_eig": max(result.block_max_eig.values()), "solver_tolerance": tol}

@@ -150,14 +150,22 @@ class CasadiSolver:
         self._ubx = ca.DM(qp.ubx)
         self._solver = ca.conic("mpc", "daqp", {"h": self._H.sparsity(), "a": self._A.sparsity()},
                                 {"error_on_fail": False, "print_time": False, "daqp": DAQP_SETTINGS})
+        if self._solver.name_in() != ["h", "g", "a", "lba", "uba", "lbx", "ubx", "x0", "lam_x0", "lam_a0", "q", "p"]:
+            raise RuntimeError(f"unexpected conic inputs {self._solver.name_in()}")
+        self._x_index = self._solver.name_out().index("x")
+        self._empty = ca.DM()
 
     def reset(self) -> None:
         pass
 
     def solve(self, theta, g, lba, uba) -> Attempt:
+        empty = self._empty
         start = time.perf_counter()
-        sol = self._solver(h=self._H, g=g, a=self._A, lba=lba, uba=uba, lbx=self._lbx, ubx=self._ubx)
+        # Positional call with the constant inputs kept as DM: a quarter less overhead than keywords.
+        out = self._solver.call([self._H, g, self._A, lba, uba, self._lbx, self._ubx, empty, empty, empty, empty,
+                                 empty])
         elapsed = time.perf_counter() - start
+        sol = {"x": out[self._x_index]}
         stats = self._solver.stats()
         code = stats.get("return_status", "")
         try:
@@ -171,7 +179,20 @@ class CasadiSolver:
 
 class CompiledCvxpy:
     """The QP in CVXPY with ``theta`` as a ``cp.Parameter`` (DPP: canonicalised once), shared by the
-    CVXPY attempts of one design; ``1/2 w'Hw`` as a sum of squares of a Cholesky factor keeps it DPP."""
+    CVXPY attempts of one design.
+
+    ``1/2 w'Hw`` is a ``quad_form`` of the constant H (wrapped as PSD: it is positive definite by
+    construction), which QP solvers receive as it is (a sum of squares of its Cholesky factor made
+    CVXPY add a variable per row: three times as long per step).
+
+    CVXPY's canonical form of a DPP problem is affine in the parameters, so it is read off once:
+    ``q(theta) = q0 + Q1 theta``, ``G(theta) = G0 + G1 theta`` from the data CVXPY hands DAQP at
+    ``theta = 0`` and at each unit vector, with P and F constant (checked).  Each step then costs two
+    matrix-vector products and one DAQP call on exactly the data ``problem.solve`` would pass it,
+    without CVXPY's per-solve Python work (about 1.5 ms here, 70 times the solver); the mapping back
+    to ``w`` is checked against ``problem.solve`` at build.  The full ``problem.solve`` stays the
+    path of the second solver (Clarabel).
+    """
 
     def __init__(self, qp: CondensedQP):
         import cvxpy as cp
@@ -179,8 +200,7 @@ class CompiledCvxpy:
         nw = qp.H.shape[0]
         self.theta = cp.Parameter(qp.G.shape[1])
         self.w = cp.Variable(nw)
-        Lc = np.linalg.cholesky(qp.H)
-        objective = 0.5 * cp.sum_squares(Lc.T @ self.w) + (qp.G @ self.theta) @ self.w
+        objective = 0.5 * cp.quad_form(self.w, cp.psd_wrap(qp.H)) + (qp.G @ self.theta) @ self.w
         finite_u = np.isfinite(qp.ubx)
         constraints = [self.w >= qp.lbx, self.w[finite_u] <= qp.ubx[finite_u]]
         if qp.A.size:
@@ -191,8 +211,46 @@ class CompiledCvxpy:
             if up.any():
                 constraints.append(qp.A[up] @ self.w <= qp.uba0[up] + qp.Ua[up] @ self.theta)
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
-        self.theta.value = np.zeros(qp.G.shape[1])
-        self.solve("DAQP", CvxpySolver.OPTIONS["DAQP"])   # compile once (DPP), warm up
+        self.canonical = self._canonical_map(qp)
+
+    def _canonical_map(self, qp: CondensedQP) -> dict | None:
+        """CVXPY's DAQP data as affine maps of theta, or None if it is not of the expected form."""
+        import cvxpy as cp
+
+        n_theta = qp.G.shape[1]
+        columns = []
+        for i in range(n_theta + 1):
+            self.theta.value = np.zeros(n_theta) if i == 0 else np.eye(n_theta)[i - 1]
+            data = self.problem.get_problem_data(cp.DAQP)[0]
+            columns.append(data)
+        base = columns[0]
+        if base["n_eq"] or base["n_var"] != qp.H.shape[0]:
+            return None
+        P, F = base["P"].toarray(), base["F"].toarray()
+        if any(np.abs(c["P"].toarray() - P).max() > 0 or np.abs(c["F"].toarray() - F).max() > 0 for c in columns):
+            return None
+        q1 = np.column_stack([c["q"] - base["q"] for c in columns[1:]])
+        g1 = np.column_stack([c["G"] - base["G"] for c in columns[1:]])
+        canonical = {"P": np.ascontiguousarray(0.5 * (P + P.T)), "F": np.ascontiguousarray(F), "q0": base["q"].copy(),
+                     "q1": q1, "g0": base["G"].copy(), "g1": g1}
+        # The variable vector of the canonical problem must be w itself: compare with a real solve.
+        theta = np.zeros(n_theta)
+        theta[qp.n_states + qp.n_inputs] = 1.0
+        self.theta.value = theta
+        self.solve("DAQP", CvxpySolver.OPTIONS["DAQP"])
+        w_direct = self._solve_canonical(canonical, theta)[0]
+        if self.w.value is None or w_direct is None or np.abs(w_direct - self.w.value).max() > 1e-9:
+            return None
+        return canonical
+
+    def _solve_canonical(self, c: dict, theta):
+        import daqp
+        from ctypes import c_int
+
+        g = c["g0"] + c["g1"] @ theta
+        x, _, flag, info = daqp.solve(c["P"], c["q0"] + c["q1"] @ theta, c["F"], g, np.full(len(g), -DAQP_INFINITY),
+                                      np.zeros(len(g), dtype=c_int), **DAQP_SETTINGS)
+        return (np.asarray(x, dtype=float) if flag in (1, 4) else None), flag, info
 
     def solve(self, solver: str, options: dict) -> str:
         import cvxpy as cp
@@ -207,8 +265,8 @@ class CompiledCvxpy:
 
 
 class CvxpySolver:
-    """One CVXPY attempt on the compiled problem: DAQP (an exact active-set answer, as the other
-    backends) or Clarabel.
+    """One CVXPY attempt: DAQP on CVXPY's canonical data (an exact active-set answer, as the other
+    backends; see :class:`CompiledCvxpy`), or Clarabel through ``problem.solve``.
 
     Clarabel is tight, because this QP is ill-conditioned when the deflection limit is active
     (1e-10 left the first move 1e-4 N off DAQP's active-set answer; 1e-14 agrees to 1e-7 N).
@@ -232,6 +290,12 @@ class CvxpySolver:
         import cvxpy as cp
 
         c = self.compiled
+        if self.solver == "DAQP" and c.canonical is not None:
+            start = time.perf_counter()
+            w, flag, info = c._solve_canonical(c.canonical, theta)
+            elapsed = time.perf_counter() - start
+            return Attempt(w, f"{self.label}: daqp {flag} ({DAQP_EXIT.get(flag, 'unknown')})", w is not None,
+                           int(info.get("iterations", 0)), elapsed, infeasible=flag == -1)
         c.theta.value = theta
         start = time.perf_counter()
         status = c.solve(self.solver, self.options)
