@@ -147,6 +147,7 @@ def test_compare_writes_the_report(tmp_path, capsys):
     assert "Eigenvalue" in capsys.readouterr().out
 
 
+@pytest.mark.slow
 def test_compare_is_deterministic(tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"
     main(["compare", str(PROBLEMS / "paper.toml"), "--out", str(a)])

@@ -38,6 +38,7 @@ def within_limits(run, policy) -> float:
     return float(max(0.0, np.max(F - policy.F_max), np.max(policy.F_min - F)))
 
 
+@pytest.mark.slow
 def test_force_limits_are_never_exceeded(force_limited):
     problem, designs = force_limited
     for spec in problem.designs:
@@ -125,6 +126,7 @@ def test_nominal_mpc_breaks_the_soft_deflection_limit_where_robust_does_not(forc
     assert peak("speed-mpc-robust") <= 0.3 * 1.02
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["speed-lqr-clipped", "speed-mpc-casadi", "speed-mpc-robust"])
 def test_offset_free_speed_task_reaches_v_ref_on_an_unknown_grade_wherever_the_limits_allow(force_limited, name):
     """The issue's criterion: v1 within the 2 % band of v_ref at the end of the 60 s run at the nominal
@@ -304,6 +306,7 @@ def test_two_powered_units_share_the_steady_traction_by_R(distributed):
     assert run.x[-1, 1::2] == pytest.approx([1.0, 1.0, 1.0], abs=0.02)
 
 
+@pytest.mark.slow
 def test_two_powered_units_in_compare_mpc_and_sweep(tmp_path):
     out = tmp_path / "dp"
     path = PROBLEMS / "distributed-power.toml"

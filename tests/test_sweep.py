@@ -91,6 +91,7 @@ def assert_same_sweep(a, b):
                                            rtol=SWEEP_RTOL, atol=0, equal_nan=True, err_msg=f"{name} {metric}")
 
 
+@pytest.mark.slow
 def test_one_worker_two_workers_and_dask_give_the_same_sweep(tmp_path):
     from dask.distributed import LocalCluster
 
@@ -120,6 +121,7 @@ def test_a_grid_too_big_for_memory_is_refused_before_any_work(tmp_path, capsys):
     assert err.startswith("error: ") and "sweep" in err and str(MAX_SWEEP_POINTS) in err and not out.exists()
 
 
+@pytest.mark.slow
 def test_sweep_command_writes_the_contract(tmp_path):
     problem = write_problem(tmp_path, "paper.toml",
                             "mu = { min = 0.001, max = 0.01, n = 5 }\nk = { min = 2.5, max = 10.0, n = 4 }\n"
@@ -133,3 +135,21 @@ def test_sweep_command_writes_the_contract(tmp_path):
     assert data["designs"]["paper-gain"]["worst"]["spectral_abscissa"]["mu"] == 0.001
     assert len(data["samples"]["points"]) == 3
     assert (out / "sweep.npz").exists() and list(out.glob("sweep_paper-gain_*.png"))
+
+
+def test_a_design_that_fails_at_every_point_is_failed_and_the_sweep_exits_1(tmp_path, capsys):
+    # A hard deflection limit that no move can meet from x0: every closed-loop run stops at step 0
+    # (as `locodesign mpc` says), so the sweep says "failed", counts every point, and exits 1.
+    text = (PROBLEMS / "force-limited.toml").read_text().split("# -- regulation")[0]
+    text += ('[[design]]\nname = "hard"\nmethod = "mpc"\nbackend = "daqp"\ndt = 0.1\nhorizon = 20\nF_max = 20.0\n'
+             'deflection_max = 0.1\ndeflection_soft = false\nQ = [10.0, 1.0, 10.0, 1.0]\nR = 0.01\n'
+             '[simulation]\nt_final = 5.0\nx0 = [0.5, 0.2, -0.5, -0.2]\n'
+             '[sweep]\nmu = { min = 0.001, max = 0.01, n = 2 }\nk = { min = 2.5, max = 10.0, n = 2 }\n')
+    path = tmp_path / "hard.toml"
+    path.write_text(text)
+    out = tmp_path / "sweep"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 1
+    data = json.loads((out / "sweep.json").read_text())["designs"]["hard"]
+    assert data["status"] == "failed" and data["failed_points"] == 4
+    assert "infeasible" in data["failures"][0]["reason"]
+    assert "hard" in capsys.readouterr().out

@@ -38,6 +38,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from ..design import Certificate, Design, SolverInfo
+from ..errors import ProblemError
 from ..plant import Plant
 from ..region import Region
 
@@ -321,6 +322,8 @@ def _certificate(result: LmiResult, plant: Plant, box, region: Region, robust: b
 
 # -- design functions ----------------------------------------------------------------------------
 def _vertices(plant: Plant, box, robust: bool) -> np.ndarray:
+    if robust and box is None:
+        raise ProblemError("robust = true needs an [uncertainty] box", key="robust")
     if robust:
         v = box.vertices()
         return plant.A_at(v[:, 0], v[:, 1])

@@ -134,6 +134,8 @@ def robust_place(plant: Plant, spec, box=None) -> Design:
     """Choose nominal poles that maximise the worst decay rate over the box (see module doc)."""
     import casadi as ca
 
+    if box is None:
+        raise ProblemError("robust-place needs an [uncertainty] box", key="method")
     if plant.n_inputs != 1:
         raise ProblemError("robust-place needs a single powered unit (B with one column)", key="method")
     if plant.n_states > MAX_STATES:
