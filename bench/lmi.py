@@ -15,7 +15,7 @@ import numpy as np
 
 import locodesign as ld
 from locodesign.designs.lmi import LmiProblem, solve_lmi
-from locodesign.region import Region
+from locodesign.model.region import Region
 
 BOX = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
 

@@ -39,7 +39,7 @@ def agreement(plant, K, mus, ks, n=2000):
     """Max relative difference to numpy eigvals on a random sample of the grid."""
     from itertools import permutations
 
-    from locodesign.spectrum import CharPolyGrid, quartic_roots
+    from locodesign.analysis.spectrum import CharPolyGrid, quartic_roots
 
     rng = np.random.default_rng(1)
     i, j = rng.integers(0, len(mus), n), rng.integers(0, len(ks), n)

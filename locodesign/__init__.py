@@ -11,10 +11,10 @@ from .design import Certificate, Design, SolverInfo
 from .designs import run_design
 from .errors import DesignError, ProblemError
 from .evaluate import Evaluation, evaluate
-from .modal import ModalTable, modal_table
-from .plant import Plant
+from .analysis.modal import ModalTable, modal_table
+from .model.plant import Plant
 from .problem import Problem, load_problem
-from .uncertainty import Box, Interval
+from .model.uncertainty import Box, Interval
 
 __version__ = "0.1.0"
 

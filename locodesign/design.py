@@ -14,7 +14,7 @@ from typing import Any, Literal, Mapping
 
 import numpy as np
 
-from .plant import Plant
+from .model.plant import Plant
 
 Status = Literal["ok", "infeasible", "failed"]
 
@@ -136,7 +136,7 @@ class Design:
     def modal_table(self, plant: Plant | None = None):
         """The modal table of ``A - B K`` on ``plant`` (``A`` for the open loop);
         ``None`` for a design that is not ok or has no gain."""
-        from .modal import matrix_modal_table, modal_table, rigid_modes, rigid_tolerance
+        from .analysis.modal import matrix_modal_table, modal_table, rigid_modes, rigid_tolerance
 
         if self.status != "ok" or (self.K is None and self.method != "open-loop"):
             return None
@@ -151,7 +151,7 @@ class Design:
     def closed_loop(self, output: str = "v1"):
         """The closed loop from a force disturbance on the powered units to ``output``,
         as a ``control.StateSpace`` (for anything locodesign does not do itself)."""
-        from .plant import StateSpace
+        from .model.plant import StateSpace
 
         p = self.plant
         return StateSpace(self.closed_loop_A(), p.B, p.output_matrix(output), np.zeros((1, p.n_inputs)),

@@ -2,14 +2,14 @@
 
 :func:`evaluate` takes any :class:`~locodesign.design.Design` and returns an
 :class:`Evaluation`: the modal table (MATLAB ``damp`` semantics, see
-:mod:`locodesign.modal`), the impulse, step and initial-condition responses
+:mod:`locodesign.analysis.modal`), the impulse, step and initial-condition responses
 of v1, coupler deflection and force, the Bode data of the closed loop and of
 the loop broken at the input, the output root locus, and metrics that stay
 meaningful with the rigid-body mode:
 
 - settling times are measured on v1 and the coupler deflection (never on
   absolute position), to ``band`` of their peak, around their exact final
-  value (the rigid-body projection, :func:`locodesign.simulate.final_value`);
+  value (the rigid-body projection, :func:`locodesign.analysis.simulate.final_value`);
 - spectral abscissa and minimum damping exclude rigid-body modes (their count
   is reported as ``rigid_body_modes``);
 - control energy ``int F^2 dt`` is integrated exactly (Van Loan).
@@ -19,7 +19,7 @@ plotted responses have at most ``MAX_RESPONSE_SAMPLES`` samples and the
 metric grid at most :func:`~locodesign.limits.metric_samples`.  When the
 fastest mode is faster than such a grid resolves, peaks are still refined
 between samples (``expm``), and settling times come from the modal envelope
-(:func:`~locodesign.simulate.envelope_settling_time`), which no oscillation
+(:func:`~locodesign.analysis.simulate.envelope_settling_time`), which no oscillation
 between samples can escape; the step used is reported as ``metric_step_s``.
 
 Responses and metrics of an MPC design come from its closed-loop simulation;
@@ -37,10 +37,10 @@ from scipy.linalg import expm
 from . import limits
 from .design import Design, readonly
 from .errors import DesignError
-from .frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
-from .modal import ModalTable, rigid_tolerance
-from .plant import Plant
-from .simulate import envelope_settling_time, final_value, peak_abs, propagate, quadratic_integrals, settling_time
+from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
+from .analysis.modal import ModalTable, rigid_tolerance
+from .model.plant import Plant
+from .analysis.simulate import envelope_settling_time, final_value, peak_abs, propagate, quadratic_integrals, settling_time
 
 RESOLVED = 0.05   # h |s| of the fastest mode at or below which a grid resolves it (20 samples per radian)
 

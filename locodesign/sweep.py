@@ -1,7 +1,7 @@
 """Robustness sweeps: every design's closed loop over a grid (and a sample) of (mu, k).
 
 Linear designs are vectorised: the modal metrics come from
-:class:`~locodesign.spectrum.CharPolyGrid` (exact characteristic polynomials
+:class:`~locodesign.analysis.spectrum.CharPolyGrid` (exact characteristic polynomials
 over the grid) and closed-form quartic roots, in chunks that bound memory;
 the response metrics from a batched exact simulation (``expm`` of every
 closed loop, powers by doubling).  MPC designs run closed-loop simulations,
@@ -26,8 +26,8 @@ import numpy as np
 
 from . import limits
 from .errors import ProblemError, clip
-from .modal import rigid_tolerance
-from .region import Region
+from .analysis.modal import rigid_tolerance
+from .model.region import Region
 
 MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
 RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
@@ -97,7 +97,7 @@ def _modal_from_roots(roots, tol, region: Region | None):
 
 def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
     """Spectral abscissa, minimum damping and in-region flag on the tensor grid (n_mu, n_k)."""
-    from .spectrum import CharPolyGrid, quartic_roots
+    from .analysis.spectrum import CharPolyGrid, quartic_roots
 
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
     if plant.n_states != 4:
@@ -150,7 +150,7 @@ def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
     """Settling times, peak deflection and peak force of the impulse response at each point."""
     from scipy.linalg import expm
 
-    from .simulate import final_value
+    from .analysis.simulate import final_value
 
     mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
     A = plant.A_at(mus, ks) - (plant.B @ K)[None]
@@ -389,7 +389,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     mus, ks = sw.mu.values(), sw.k.values()
     samples = None
     if sw.samples:
-        from .uncertainty import Box, Interval
+        from .model.uncertainty import Box, Interval
 
         samples = Box(Interval(sw.mu.min, sw.mu.max), Interval(sw.k.min, sw.k.max)).sample(sw.samples, sw.seed)
     path = str(os.path.abspath(problem.path))

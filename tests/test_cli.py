@@ -282,7 +282,7 @@ def test_a_huge_gain_keeps_the_slow_pair_oscillatory(tmp_path, capsys):
 
 def test_a_failed_evaluation_carries_no_passed_certificate():
     from locodesign.design import Certificate, Design
-    from locodesign.plant import Plant
+    from locodesign.model.plant import Plant
     from locodesign.runner import _safe_evaluate
 
     class Broken:   # a controller whose closed-loop run crashes

@@ -8,7 +8,7 @@ from locodesign import Box, Plant
 from locodesign.designs.lmi import closed_loop_hinf_norm, disturbance_matrix, lmi_region
 from locodesign.designs.lqr import riccati_gain
 from locodesign.problem import H2Spec, HinfSpec, LmiRegionSpec
-from locodesign.region import Region
+from locodesign.model.region import Region
 from conftest import PROBLEMS
 
 BOX = Box.from_bounds((0.001, 0.01), (2.5, 10.0))
@@ -133,7 +133,7 @@ def test_direct_clarabel_assembly_equals_cvxpy(robust):
 
 
 def test_svec_matches_clarabel_convention():
-    from locodesign.designs.lmi_direct import svec
+    from locodesign.designs.lmi.clarabel import svec
 
     M = np.array([[1.0, 2.0, 4.0], [2.0, 3.0, 5.0], [4.0, 5.0, 6.0]])
     s2 = np.sqrt(2.0)

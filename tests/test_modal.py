@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from locodesign import Plant, modal_table
-from locodesign.modal import rigid_tolerance
+from locodesign.analysis.modal import rigid_tolerance
 from locodesign.report.tables import modal_rows
 
 

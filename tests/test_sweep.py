@@ -7,7 +7,7 @@ import pytest
 
 import locodesign as ld
 from locodesign.cli import main
-from locodesign.spectrum import CharPolyGrid, quartic_roots
+from locodesign.analysis.spectrum import CharPolyGrid, quartic_roots
 from locodesign.sweep import modal_metrics_grid, response_metrics_points, run_sweep
 from conftest import PROBLEMS
 
@@ -32,7 +32,7 @@ def write_problem(tmp_path, name, sweep, designs=None):
 def test_quartic_roots_match_numpy_eigvals():
     rng = np.random.default_rng(4)
     A = rng.normal(size=(5000, 4, 4))
-    from locodesign.spectrum import char_poly4
+    from locodesign.analysis.spectrum import char_poly4
 
     ours = np.sort_complex(quartic_roots(char_poly4(A)))
     ref = np.sort_complex(np.linalg.eigvals(A))

@@ -11,8 +11,8 @@ from __future__ import annotations
 from importlib import import_module
 
 from ..design import Design
-from ..plant import Plant
-from ..uncertainty import Box
+from ..model.plant import Plant
+from ..model.uncertainty import Box
 
 _FAMILY = {
     "open-loop": ("pole", "open_loop"),

@@ -31,7 +31,7 @@ from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
 from ..mpc.policy import MpcPolicy
 from ..mpc.qp import MpcSettings, multi_stage, regulation_task, speed_task
-from ..plant import Plant
+from ..model.plant import Plant
 from ..problem import per_unit, weight_matrix
 
 DARE_TOL = 1e-8          # relative residual of the discrete Riccati equation

@@ -19,8 +19,8 @@ import numpy as np
 
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
-from ..modal import matrix_modal_table, rigid_tolerance
-from ..plant import Plant
+from ..analysis.modal import matrix_modal_table, rigid_tolerance
+from ..model.plant import Plant
 from ..problem import parse_poles
 
 

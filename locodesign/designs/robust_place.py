@@ -39,8 +39,8 @@ import numpy as np
 
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
-from ..plant import Plant
-from ..region import Region
+from ..model.plant import Plant
+from ..model.region import Region
 
 MAX_STATES = 8
 

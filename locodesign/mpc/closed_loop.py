@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..plant import Plant, zoh
+from ..model.plant import Plant, zoh
 
 
 @dataclass(frozen=True)

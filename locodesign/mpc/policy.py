@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..plant import Plant
+from ..model.plant import Plant
 from .qp import CondensedQP, MpcSettings, ScenarioPieces, Task
 
 

@@ -43,7 +43,7 @@ import numpy as np
 from scipy.linalg import solve_discrete_are
 
 from ..errors import ProblemError
-from ..plant import Plant, zoh
+from ..model.plant import Plant, zoh
 
 SLACK_QUADRATIC = 1e-6   # relative to the L1 penalty: keeps H positive definite
 DENSE_CHECK_STEPS = 10   # multi-stage: deflection limits on every one of the first steps, then once per block

@@ -12,7 +12,7 @@ import html
 import re
 from pathlib import Path
 
-from ..plant import Plant
+from ..model.plant import Plant
 from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_rows)
 from .text import markdown_text
 

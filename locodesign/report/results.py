@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from ..evaluate import Evaluation
-    from ..modal import ModalTable
+    from ..analysis.modal import ModalTable
 
 
 def jsonable(value: Any) -> Any:

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from ..modal import RIGID_BODY, ModalTable
+from ..analysis.modal import RIGID_BODY, ModalTable
 
 METRIC_LABELS = {
     "spectral_abscissa": ("spectral abscissa", "1/s"),

@@ -17,7 +17,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .errors import ProblemError
+from ..errors import ProblemError
 
 OUTPUTS = ("v1", "coupler_deflection")
 

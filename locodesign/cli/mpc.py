@@ -6,9 +6,9 @@ import json
 
 import numpy as np
 
-from .errors import ProblemError
-from .report.results import jsonable
-from .report.text import console_text
+from ..errors import ProblemError
+from ..report.results import jsonable
+from ..report.text import console_text
 
 
 def run_mpc_command(args, problem, console) -> int:
@@ -16,7 +16,7 @@ def run_mpc_command(args, problem, console) -> int:
 
     from .progress import Progress
 
-    from .runner import safe_design
+    from ..runner import safe_design
 
     mpc_specs = [s for s in problem.designs if s.method == "mpc"]
     if args.design:
@@ -75,7 +75,7 @@ def run_mpc_command(args, problem, console) -> int:
     console.print(table)
     task_missed = False
     if policy.v_ref is not None and run.ok:
-        from .evaluate import speed_task_result
+        from ..evaluate import speed_task_result
 
         result = speed_task_result(policy, plant, run, sim.settling_band, sim.grade)
         task_missed = not result.met

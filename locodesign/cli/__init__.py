@@ -4,7 +4,7 @@ Exit status: 0 done; 1 done, but a design was infeasible or failed (its
 status is in the output); 2 bad input, with one line on stderr starting
 ``error:`` that names the file, the key and what is wrong.  Output
 directories are checked before any work and written completely or not at
-all (:mod:`locodesign.output`).  Numerical warnings are not printed: what
+all (:mod:`locodesign.cli.output`).  Numerical warnings are not printed: what
 they mean (a nan, an overflow) ends up in a design's status and message.
 """
 
@@ -15,8 +15,8 @@ import math
 import sys
 import warnings
 
-from . import limits
-from .errors import ProblemError, clip
+from .. import limits
+from ..errors import ProblemError, clip
 from .output import publish
 
 EXIT_OK, EXIT_DESIGN_FAILED, EXIT_BAD_INPUT = 0, 1, 2
@@ -102,7 +102,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _load(path: str):
-    from .problem import load_problem
+    from ..problem import load_problem
 
     try:
         return load_problem(path)
@@ -120,25 +120,25 @@ def _console():
 
 
 def cmd_eig(args) -> int:
-    from .report.results import dumps, results_dict
-    from .runner import run_problem
+    from ..report.results import dumps, results_dict
+    from ..runner import run_problem
 
     problem = _load(args.problem)
     result = run_problem(problem, args.design, detail=False)
     if args.json:
         print(dumps(results_dict(result.open_loop, list(result.evaluations), with_metrics=False)))
     else:
-        from .report.terminal import print_modal_tables
+        from ..report.terminal import print_modal_tables
 
         print_modal_tables(_console(), result, args.digits)
     return EXIT_OK if result.all_ok else EXIT_DESIGN_FAILED
 
 
 def cmd_compare(args) -> int:
-    from .report.terminal import print_comparison
-    from .report.text import console_text
-    from .runner import run_problem
-    from .report.write import write_compare
+    from ..report.terminal import print_comparison
+    from ..report.text import console_text
+    from ..runner import run_problem
+    from ..report.write import write_compare
 
     console = _console()
     with publish(args.out) as tmp:   # --out is checked here, before any work
@@ -153,7 +153,7 @@ def cmd_compare(args) -> int:
             result = run_problem(problem, args.design, on_design=progress.phase)
             robustness = []
             if problem.sweep is not None:
-                from .sweep import robustness_summary
+                from ..sweep import robustness_summary
 
                 progress.phase("robustness over the [sweep] grid")
                 robustness = robustness_summary(problem, result.evaluations)
@@ -167,14 +167,14 @@ def cmd_compare(args) -> int:
 
 
 def cmd_mpc(args) -> int:
-    from .mpc_cli import run_mpc_command
+    from .mpc import run_mpc_command
 
     return run_mpc_command(args, _load(args.problem), _console())
 
 
 def cmd_sweep(args) -> int:
     from .output import check_out
-    from .sweep_cli import run_sweep_command
+    from .sweep import run_sweep_command
 
     check_out(args.out)   # before any work; run_sweep_command publishes into it
     return run_sweep_command(args, _load(args.problem), _console())

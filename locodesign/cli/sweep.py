@@ -7,8 +7,8 @@ import json
 
 import numpy as np
 
-from .report.results import jsonable
-from .report.text import console_text, plot_label
+from ..report.results import jsonable
+from ..report.text import console_text, plot_label
 
 SLUG_CHARS = 40   # of a design name in a heatmap's file name (the file name stays short and unique)
 
@@ -36,7 +36,7 @@ def sweep_dict(result, problem) -> dict:
 
 
 def write_sweep(result, problem, out) -> list[str]:
-    from .report.figures import heatmap_figure
+    from ..report.figures import heatmap_figure
 
     (out / "sweep.json").write_text(json.dumps(sweep_dict(result, problem), allow_nan=False) + "\n")
     arrays = {"mu": result.mu, "k": result.k}
@@ -88,8 +88,8 @@ def run_sweep_command(args, problem, console) -> int:
     from .progress import Progress
 
     from .output import publish
-    from .errors import ProblemError
-    from .sweep import check_scheduler, check_size, run_sweep
+    from ..errors import ProblemError
+    from ..sweep import check_scheduler, check_size, run_sweep
 
     if problem.sweep is None:
         raise ProblemError("the problem has no [sweep] section (mu = {min, max, n}, k = {min, max, n})",

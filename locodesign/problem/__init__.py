@@ -27,10 +27,10 @@ from typing import Annotated, Any, Literal, Union
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from . import limits
-from .errors import ProblemError, clip
-from .plant import Plant
-from .uncertainty import Box, Interval
+from .. import limits
+from ..errors import ProblemError, clip
+from ..model.plant import Plant
+from ..model.uncertainty import Box, Interval
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -147,7 +147,7 @@ class RegionKeys(_Spec):
 
     @model_validator(mode="after")
     def _not_empty(self):
-        from .region import Region
+        from ..model.region import Region
 
         Region(self.alpha, self.min_damping, self.max_frequency, self.disk_center).check_not_empty()
         return self
@@ -458,7 +458,7 @@ def _check_force_limits(d, plant: Plant, grade: float, where: str) -> None:
         raise ProblemError(f"the force limits ({limit:.4g} N in all) cannot hold v_ref = {d.v_ref} m/s: the "
                            f"resistance there is {need:.4g} N" + (f" with the grade {grade:g}" if grade else ""),
                            key=f"{where}.F_max" if need > 0 else f"{where}.F_min")
-    from .mpc.qp import traction_split
+    from ..mpc.qp import traction_split
 
     share = traction_split(weight_matrix(d.R, m, f"{where}.R", positive=True)) * need
     if np.any(share > F_max) or np.any(share < F_min):

@@ -22,7 +22,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from .errors import ProblemError
+from ..errors import ProblemError
 
 # Everything `compare` and `sweep` write; a later run replaces all of it.
 OWN_FILES = ("results.json", "report.md", "report.html", "timings.json", "impulse.png", "initial.png", "step.png",

@@ -27,10 +27,10 @@ import time
 import numpy as np
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
-from ..design import Certificate, Design, SolverInfo
-from ..modal import matrix_modal_table
-from ..plant import Plant
-from ..problem import weight_matrix
+from ...design import Certificate, Design, SolverInfo
+from ...analysis.modal import matrix_modal_table
+from ...model.plant import Plant
+from ...problem import weight_matrix
 
 RICCATI_TOL = 1e-8
 RICCATI_SOLVER = "SLICOT sb02md (slycot), else scipy"
@@ -131,12 +131,12 @@ def _by_riccati(A, B, Q, R):
 
 
 def _by_cvxpy(A, B, Q, R):
-    from .lmi import lqr_by_h2_lmi
+    from ..lmi import lqr_by_h2_lmi
 
     return lqr_by_h2_lmi(A, B, Q, R)
 
 
 def _by_casadi(A, B, Q, R):
-    from .lqr_casadi import lqr_by_newton
+    from .casadi import lqr_by_newton
 
     return lqr_by_newton(A, B, Q, R)

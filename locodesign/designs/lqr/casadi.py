@@ -26,7 +26,7 @@ import time
 import numpy as np
 from scipy.linalg import solve_continuous_lyapunov
 
-from ..design import SolverInfo
+from ...design import SolverInfo
 
 MAX_STATES = 60
 

@@ -72,7 +72,7 @@ class Progress:
         """A new phase of the work ("designing NAME"); counts one unit of ``total`` when ``advance``."""
         count = f" ({self._done + 1}/{self.total})" if self.total and advance else ""
         if self._bar is not None:
-            from .report.text import console_text
+            from ..report.text import console_text
 
             self._bar.update(self._task, description=f"{self.title}: {console_text(text)}",
                              completed=self._done)

@@ -13,7 +13,7 @@ from itertools import product
 
 import numpy as np
 
-from .errors import ProblemError
+from ..errors import ProblemError
 
 
 @dataclass(frozen=True)

@@ -37,10 +37,10 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from ..design import Certificate, Design, SolverInfo
-from ..errors import ProblemError
-from ..plant import Plant
-from ..region import Region
+from ...design import Certificate, Design, SolverInfo
+from ...errors import ProblemError
+from ...model.plant import Plant
+from ...model.region import Region
 
 Q_FLOOR = 0.01       # Q >= Q_FLOOR I fixes the scale of the homogeneous LMIs (1 left Clarabel "inaccurate")
 EPS = 1e-6 * Q_FLOOR # strictness margin of "< 0" LMIs, on the same scale
@@ -133,7 +133,7 @@ def solve_lmi(problem: LmiProblem, tol: float = 1e-8) -> LmiResult:
 
 def _solve_region_direct(problem: LmiProblem, tol: float) -> LmiResult:
     """The region LMIs of :func:`region_blocks`, assembled for Clarabel by :mod:`.lmi_direct`."""
-    from .lmi_direct import STATUS, AffineLmiProblem
+    from .clarabel import STATUS, AffineLmiProblem
 
     start = time.perf_counter()
     Av = np.asarray(problem.A_vertices)
@@ -396,7 +396,7 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
 
 
 def _performance_problem(plant, spec, box, objective):
-    from .lqr import lqr_weights
+    from ..lqr import lqr_weights
 
     Qx, R = lqr_weights(plant, spec)
     region = Region.from_spec(spec)
@@ -470,7 +470,7 @@ def closed_loop_hinf_norm(plant: Plant, K, B1, Qx, R, n_grid: int = 4000) -> flo
     """``max_w sigma_max(Ccl (jw - Acl)^-1 B1)``: a log grid, then the best point refined."""
     from scipy.optimize import minimize_scalar
 
-    from ..frequency import frequency_response
+    from ...analysis.frequency import frequency_response
 
     Acl, Ccl = _performance_loop(plant, K, Qx, R)
     w = np.abs(np.linalg.eigvals(Acl))
@@ -498,7 +498,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     the unpolished residual are reported, and ``lqr`` keeps the answer only if
     it passes the check.
     """
-    from .lqr import lyapunov, riccati_certificate
+    from ..lqr import lyapunov, riccati_certificate
 
     problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
     for tol in (1e-10, 1e-12):
