@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import locodesign as ld
-from locodesign.designs.lqr import riccati_gain
+from locodesign.analysis.riccati import riccati_gain
 from locodesign.problem import LqrSpec
 
 ROOT = Path(__file__).resolve().parents[1]

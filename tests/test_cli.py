@@ -301,7 +301,7 @@ def test_a_failed_evaluation_carries_no_passed_certificate():
 def test_poles_far_apart_are_not_repeats():
     # Repeats are judged relative to each pole's own size, not the largest pole's:
     # -1e5 beside -1, -2, -3 is no repeat (a 1e-12 * 1e5 tolerance made them "repeated 3 times").
-    from locodesign.problem import parse_poles
+    from locodesign.designs.weights import parse_poles
 
     assert len(parse_poles([-1e5, -1, -2, -3], 4, 1)) == 4
     with pytest.raises(ValueError, match="repeated 2 times"):

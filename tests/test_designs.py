@@ -6,7 +6,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import locodesign as ld
 from locodesign import Plant
-from locodesign.designs.lqr import lqr, riccati_certificate
+from locodesign.analysis.riccati import riccati_certificate
+from locodesign.designs.lqr import lqr
 from locodesign.designs.pole import place
 from locodesign.designs.robust_place import closed_loop_poly_map
 from locodesign.problem import LqrSpec, PlaceSpec
@@ -166,7 +167,7 @@ def test_bad_design_specs_exit_2_naming_the_key(text, key, tmp_path, capsys):
 def test_slicot_lyapunov_matches_scipy():
     from scipy.linalg import solve_continuous_lyapunov
 
-    from locodesign.designs.lqr import lyapunov
+    from locodesign.analysis.riccati import lyapunov
 
     rng = np.random.default_rng(0)
     A = rng.normal(size=(8, 8)) - 4 * np.eye(8)

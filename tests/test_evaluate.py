@@ -7,7 +7,7 @@ from scipy.integrate import solve_ivp
 from scipy.linalg import solve_continuous_lyapunov
 
 from locodesign import Design, Plant, evaluate
-from locodesign.designs.lqr import riccati_gain
+from locodesign.analysis.riccati import riccati_gain
 from locodesign.analysis.frequency import frequency_response, loop_margins
 from locodesign.analysis.modal import rigid_tolerance
 from locodesign.analysis.simulate import final_value, settling_time

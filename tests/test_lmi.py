@@ -6,7 +6,7 @@ import pytest
 import locodesign as ld
 from locodesign import Box, Plant
 from locodesign.designs.lmi import closed_loop_hinf_norm, disturbance_matrix, lmi_region
-from locodesign.designs.lqr import riccati_gain
+from locodesign.analysis.riccati import riccati_gain
 from locodesign.problem import H2Spec, HinfSpec, LmiRegionSpec
 from locodesign.model.region import Region
 from conftest import PROBLEMS

@@ -1,8 +1,9 @@
-"""Design families, one module each; every design function is
-``(plant, spec, box) -> Design`` and never prints, plots or reads files.
+"""Design families, one module (or package) each; every design function is
+``(plant, spec, box) -> Design`` and never prints, plots, reads files or imports pydantic.
 
-:func:`run_design` dispatches on ``spec.method`` and imports the family's
-module only when it is needed, so that ``locodesign eig`` on the paper's
+:func:`run_design` dispatches through the spec's class: its ``design_function``
+(see :mod:`locodesign.problem.specs`, the one registry of methods) names the
+function, imported only when it runs, so that ``locodesign eig`` on the paper's
 designs never imports cvxpy or casadi.
 """
 
@@ -14,20 +15,33 @@ from ..design import Design
 from ..model.plant import Plant
 from ..model.uncertainty import Box
 
-_FAMILY = {
-    "open-loop": ("pole", "open_loop"),
-    "output-feedback": ("pole", "output_feedback"),
-    "place": ("pole", "place"),
-    "robust-place": ("robust_place", "robust_place"),
-    "lqr": ("lqr", "lqr"),
-    "lmi-region": ("lmi", "lmi_region"),
-    "h2": ("lmi", "h2"),
-    "hinf": ("lmi", "hinf"),
-    "mpc": ("mpc", "mpc"),
-}
+
+def design_function(spec):
+    """The function that runs ``spec``: its class's ``design_function``, a callable or
+    ``"module:function"`` relative to this package."""
+    target = type(spec).design_function
+    if callable(target):
+        return target
+    if not isinstance(target, str) or ":" not in target:
+        raise TypeError(f"{type(spec).__name__} names no design function")
+    module, function = target.split(":")
+    return getattr(import_module(f"{__name__}.{module}"), function)
 
 
 def run_design(spec, plant: Plant, box: Box | None = None) -> Design:
-    """Run the design ``spec`` (a validated spec from :mod:`locodesign.problem`)."""
-    module, function = _FAMILY[spec.method]
-    return getattr(import_module(f"{__name__}.{module}"), function)(plant, spec, box)
+    """Run the design ``spec`` (a validated spec from :mod:`locodesign.problem`) on ``plant``.
+
+    Parameters
+    ----------
+    spec : DesignSpec
+        The design's keys; its class says which function runs it.
+    plant : Plant
+        The model to design for.
+    box : Box, optional
+        The ``[uncertainty]`` box, for robust designs.
+
+    Returns
+    -------
+    Design
+    """
+    return design_function(spec)(plant, spec, box)

@@ -32,7 +32,7 @@ from ..errors import ProblemError
 from ..mpc.policy import MpcPolicy
 from ..mpc.qp import MpcSettings, multi_stage, regulation_task, speed_task
 from ..model.plant import Plant
-from ..problem import per_unit, weight_matrix
+from .weights import per_unit, weight_matrix
 
 DARE_TOL = 1e-8          # relative residual of the discrete Riccati equation
 GAIN_TOL = 1e-6          # unconstrained first move against the discrete LQR gain, relative

@@ -21,7 +21,7 @@ from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
 from ..analysis.modal import matrix_modal_table, rigid_tolerance
 from ..model.plant import Plant
-from ..problem import parse_poles
+from .weights import parse_poles
 
 
 def open_loop(plant: Plant, spec=None, box=None) -> Design:

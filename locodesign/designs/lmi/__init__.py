@@ -396,7 +396,7 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
 
 
 def _performance_problem(plant, spec, box, objective):
-    from ..lqr import lqr_weights
+    from ..weights import lqr_weights
 
     Qx, R = lqr_weights(plant, spec)
     region = Region.from_spec(spec)
@@ -498,7 +498,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     the unpolished residual are reported, and ``lqr`` keeps the answer only if
     it passes the check.
     """
-    from ..lqr import lyapunov, riccati_certificate
+    from ...analysis.riccati import lyapunov, riccati_certificate
 
     problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
     for tol in (1e-10, 1e-12):

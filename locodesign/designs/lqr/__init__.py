@@ -12,7 +12,7 @@ Minimise ``int x'Qx + u'Ru dt`` with ``u = -K x``:
   the K returned; the primal-dual difference is reported;
 - ``solver = "casadi"``: Newton's method on the Riccati equation with CasADi's
   exact Jacobians (Kleinman's iteration), from a stabilising start that uses
-  no Riccati solver (Bass's method, see :mod:`.lqr_casadi`).
+  no Riccati solver (Bass's method, see :mod:`.casadi`).
 
 Weights come from the problem file: ``Q`` (diagonal list or full matrix),
 ``R``, and ``output_weights = {v1 = w, coupler_deflection = w}`` which adds
@@ -25,84 +25,11 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
-from ...design import Certificate, Design, SolverInfo
-from ...analysis.modal import matrix_modal_table
+from ...analysis.riccati import RICCATI_SOLVER, riccati_certificate, riccati_gain
+from ...design import Design, SolverInfo
 from ...model.plant import Plant
-from ...problem import weight_matrix
-
-RICCATI_TOL = 1e-8
-RICCATI_SOLVER = "SLICOT sb02md (slycot), else scipy"
-
-
-def lqr_weights(plant: Plant, spec) -> tuple[np.ndarray, np.ndarray]:
-    """``(Q, R)`` from a spec's ``Q``, ``R`` and ``output_weights``."""
-    n, m = plant.n_states, plant.n_inputs
-    Q = np.eye(n) if spec.Q is None and not getattr(spec, "output_weights", None) else np.zeros((n, n))
-    if spec.Q is not None:
-        Q = weight_matrix(spec.Q, n, "Q", positive=False)
-    for output, w in (getattr(spec, "output_weights", None) or {}).items():
-        C = plant.output_matrix(output)
-        Q = Q + w * C.T @ C
-    return Q, weight_matrix(spec.R, m, "R", positive=True)
-
-
-def riccati_gain(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
-    """``(K, P)`` of continuous-time LQR from the stabilising ARE solution.
-
-    SLICOT's ``sb02md`` (Schur method, as python-control uses) when slycot is
-    installed -- 3 to 7 times faster than scipy's ``solve_continuous_are`` here --
-    else scipy.
-    """
-    try:
-        from slycot import sb02md, sb02mt
-    except ImportError:
-        P = solve_continuous_are(A, B, Q, R)
-    else:
-        n, m = B.shape
-        *_, G = sb02mt(n, m, np.array(B, dtype=float), np.array(R, dtype=float))
-        P = sb02md(n, np.array(A, dtype=float), G, np.array(Q, dtype=float), "C", sort="S")[0]
-    P = 0.5 * (P + P.T)
-    return np.linalg.solve(R, B.T @ P), P
-
-
-def lyapunov(A, Q) -> np.ndarray:
-    """X with ``A'X + XA + Q = 0`` (SLICOT ``sb03md`` when available, else scipy)."""
-    try:
-        from slycot import sb03md57
-    except ImportError:
-        X = solve_continuous_lyapunov(A.T, -Q)
-    else:
-        n = len(A)
-        # SB03MD with trana = "T" solves op(M)' X + X op(M) = C with op(M) = M': pass M = A'.
-        X = sb03md57(np.array(A, dtype=float).T.copy(), np.eye(n), -np.array(Q, dtype=float), "C", "X", "N", "T")[2]
-    return 0.5 * (X + X.T)
-
-
-def riccati_certificate(A, B, Q, R, K) -> Certificate:
-    """Re-check any K against LQR optimality, in numpy.
-
-    P is recomputed from K alone (closed-loop Lyapunov equation), then
-    ``K - R^-1 B'P`` (stationarity) and the ARE residual are measured,
-    relative to ``|K|`` and ``|Q| + |P B R^-1 B' P|``.
-    """
-    Acl = A - B @ K
-    table = matrix_modal_table(Acl)
-    sa = table.spectral_abscissa
-    if not sa < 0 or table.rigid_body_modes:
-        return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,
-                           "closed loop not asymptotically stable: K is not the stabilising LQR gain")
-    P = lyapunov(Acl, Q + K.T @ R @ K)
-    gain_residual = np.linalg.norm(K - np.linalg.solve(R, B.T @ P)) / max(np.linalg.norm(K), 1e-300)
-    quad = P @ B @ np.linalg.solve(R, B.T @ P)
-    are = A.T @ P + P @ A - quad + Q
-    are_residual = np.linalg.norm(are) / max(np.linalg.norm(Q) + np.linalg.norm(quad), 1e-300)
-    passed = gain_residual <= 1e-6 and are_residual <= 1e-6
-    return Certificate("riccati", bool(passed), {"riccati_residual": float(are_residual),
-                                                 "gain_residual": float(gain_residual), "spectral_abscissa": sa},
-                       1e-6, "P from the closed-loop Lyapunov equation of K; residuals of the ARE and of "
-                       "K = R^-1 B'P, relative")
+from ..weights import lqr_weights
 
 
 def lqr(plant: Plant, spec, box=None) -> Design:

@@ -1,0 +1,475 @@
+"""The problem file's schema: every section and every design method as a pydantic model.
+
+TOML has types and they are kept (pydantic's strict mode): a boolean is never
+a number, a string never a number or a boolean; an integer is accepted where
+a float is expected (``M1 = 50``).  Every float must be finite.  Every key is
+documented where it is declared (the attribute docstrings become the fields'
+descriptions).
+
+**The one registry of design methods.**  A method is a subclass of
+:class:`DesignSpec` decorated with :func:`register`: its ``method`` literal
+names it, ``design_function`` names the function ``(plant, spec, box) ->
+Design`` that runs it (imported only when it runs), and :meth:`DesignSpec.check`
+holds the checks that need the plant.  The loader, the dispatcher
+(:func:`locodesign.designs.run_design`) and the error messages all read
+:data:`REGISTRY`; adding a method is one spec class here (or anywhere, e.g. in a
+test) and one design module.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Annotated, Any, Callable, ClassVar, Literal, Union, get_args
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
+
+from .. import limits
+from ..designs.weights import parse_poles, per_unit, weight_matrix
+from ..errors import ProblemError
+from ..model.plant import Plant
+from ..model.uncertainty import Box, Interval
+
+Positive = Annotated[float, Field(gt=0)]
+NonNegative = Annotated[float, Field(ge=0)]
+NonPositive = Annotated[float, Field(le=0)]
+Seed = Annotated[int, Field(ge=0)]          # numpy's generators take no negative seed
+Matrix = Union[float, list[float], list[list[float]]]
+
+
+class Spec(BaseModel):
+    """Base of every section: unknown keys refused, frozen, TOML's types kept, floats finite."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False,
+                              use_attribute_docstrings=True)
+
+
+# -- sections ---------------------------------------------------------------------
+class PlantSpec(Spec):
+    """``[plant]``: paper Table 1 by default; ``masses`` / ``k`` lists make a train."""
+
+    M1: Positive | None = None
+    """Engine mass, kg (paper: 50)."""
+    M2: Positive | None = None
+    """Car mass, kg (paper: 25)."""
+    masses: list[Positive] | None = Field(None, min_length=1, max_length=limits.MAX_UNITS)
+    """Mass of every unit, engine first, kg (instead of M1 and M2)."""
+    k: Positive | list[Positive] = 5.0
+    """Coupler stiffness, N/m: one for every coupler or one per coupler."""
+    mu: NonNegative = 0.002
+    """Rolling friction coefficient, s/m: the friction force is mu M g v."""
+    g: Positive = 9.8
+    """Gravity, m/s^2."""
+    coupler_damping: NonNegative | list[NonNegative] = 0.0
+    """Viscous damping of each coupler, N s/m: one value or one per coupler."""
+    powered: list[Annotated[int, Field(ge=0)]] = [0]
+    """Indices (from 0) of the units with a traction force, one input each."""
+
+    @model_validator(mode="after")
+    def _one_way_to_give_masses(self):
+        if self.masses is not None and (self.M1 is not None or self.M2 is not None):
+            raise ValueError("give either M1 and M2 or masses, not both")
+        return self
+
+    def build(self) -> Plant:
+        """The :class:`~locodesign.model.plant.Plant` this section describes."""
+        masses = self.masses or [50.0 if self.M1 is None else self.M1, 25.0 if self.M2 is None else self.M2]
+        n_couplings = len(masses) - 1
+        for key, value in (("k", self.k), ("coupler_damping", self.coupler_damping)):
+            if isinstance(value, list) and len(value) != n_couplings:
+                raise ProblemError(f"has {len(value)} entries, expected {n_couplings} (one per coupling)",
+                                   key=f"plant.{key}")
+        return Plant(tuple(masses), tuple(np.broadcast_to(self.k, (n_couplings,))), self.mu, self.g,
+                     tuple(np.broadcast_to(self.coupler_damping, (n_couplings,))), tuple(self.powered))
+
+
+class UncertaintySpec(Spec):
+    """``[uncertainty]``: the box of mu and k for robust designs and sweeps."""
+
+    mu: Annotated[list[NonNegative], Field(min_length=2, max_length=2)]
+    """``[low, high]`` of the friction coefficient."""
+    k: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+    """``[low, high]`` of the coupler stiffness, N/m (every coupler takes the same value)."""
+
+    @field_validator("mu", "k")
+    @classmethod
+    def _ordered(cls, v):
+        if v[0] > v[1]:
+            raise ValueError(f"lower bound {v[0]} exceeds upper bound {v[1]}")
+        return v
+
+    def build(self) -> Box:
+        """The :class:`~locodesign.model.uncertainty.Box` of this section."""
+        return Box(Interval(*self.mu), Interval(*self.k))
+
+
+class SimulationSpec(Spec):
+    """``[simulation]``: horizon and initial state of responses and closed-loop runs."""
+
+    t_final: Positive = 60.0
+    """Length of the plotted responses and of every closed-loop run, s."""
+    x0: list[float] | None = None
+    """Initial state of the regulation response (default: the impulse state, v1 = 1/M1)."""
+    dt: Positive | None = None
+    """Sample time of the plotted responses of linear designs, s (default: from the fastest pole)."""
+    settling_band: Annotated[float, Field(gt=0, lt=1)] = 0.02
+    """Settling band, a fraction of the peak deviation (also the speed task's band around v_ref)."""
+    grade: Annotated[float, Field(ge=-0.1, le=0.1)] = 0.0
+    """A constant uphill grade (rise over run) in every MPC closed-loop run, unknown to every model."""
+
+
+class AxisSpec(Spec):
+    """One axis of the ``[sweep]`` grid: ``{ min, max, n }``."""
+
+    min: NonNegative
+    """Smallest value."""
+    max: NonNegative
+    """Largest value."""
+    n: Annotated[int, Field(ge=1, le=100_000)]
+    """Number of grid values, endpoints included."""
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.min > self.max:
+            raise ValueError(f"min {self.min} exceeds max {self.max}")
+        return self
+
+    def values(self) -> np.ndarray:
+        """The grid values along this axis."""
+        return np.linspace(self.min, self.max, self.n)
+
+
+class SweepSpec(Spec):
+    """``[sweep]``: a grid of (mu, k) and optionally a seeded random sample."""
+
+    mu: AxisSpec
+    """The friction axis."""
+    k: AxisSpec
+    """The stiffness axis, N/m."""
+    samples: Annotated[int, Field(ge=0)] = 0
+    """Random points of the grid's box, besides the grid."""
+    seed: Seed = 0
+    """Seed of the random points."""
+    responses: bool = True
+    """Also compute the response metrics (settling times, peaks), not only the modal ones."""
+
+    @property
+    def points(self) -> int:
+        """Grid points plus random samples."""
+        return self.mu.n * self.k.n + self.samples
+
+
+# -- design methods ---------------------------------------------------------------------
+class DesignSpec(Spec):
+    """Base of every design method: a name, a method, the function that runs it, its load-time checks."""
+
+    name: Annotated[str, Field(min_length=1)]
+    """The design's name, unique in the problem."""
+
+    design_function: ClassVar[str | Callable | None] = None
+    """``"module:function"`` (relative to ``locodesign.designs``) or a callable ``(plant, spec, box) -> Design``."""
+
+    def check(self, plant: Plant, problem: "Any", where: str) -> None:
+        """Checks that need the plant and the problem's other sections; raise ProblemError naming ``where``."""
+        if getattr(self, "robust", False) and problem.uncertainty is None:
+            raise ProblemError("robust = true needs an [uncertainty] box", key=f"{where}.robust")
+
+
+REGISTRY: dict[str, type[DesignSpec]] = {}
+"""Every design method: its name -> its spec class (kept by :func:`register`)."""
+
+
+def method_of(spec_class: type[DesignSpec]) -> str:
+    """The method name of a spec class (its ``method`` literal)."""
+    return get_args(spec_class.model_fields["method"].annotation)[0]
+
+
+def register(spec_class: type[DesignSpec]) -> type[DesignSpec]:
+    """Add a design method (a class decorator); its ``method`` literal is its name."""
+    REGISTRY[method_of(spec_class)] = spec_class
+    problem_model.cache_clear()
+    return spec_class
+
+
+def unregister(method: str) -> None:
+    """Remove a method (for tests that add a toy one)."""
+    REGISTRY.pop(method, None)
+    problem_model.cache_clear()
+
+
+def methods() -> tuple[str, ...]:
+    """The names of every registered method, in registration order."""
+    return tuple(REGISTRY)
+
+
+SECTIONS = {"plant": PlantSpec, "uncertainty": UncertaintySpec, "simulation": SimulationSpec, "sweep": SweepSpec}
+"""The sections of a problem file besides ``[[design]]``."""
+
+
+@lru_cache(maxsize=1)
+def problem_model() -> type[Spec]:
+    """The model of a whole problem file, its designs a union of every registered method
+    (rebuilt when :func:`register` adds one)."""
+    union = Union[tuple(REGISTRY.values())] if len(REGISTRY) > 1 else next(iter(REGISTRY.values()))
+    design = Annotated[union, Field(discriminator="method")]
+    return create_model("ProblemSpec", __base__=Spec,
+                        plant=(PlantSpec, PlantSpec()), uncertainty=(UncertaintySpec | None, None),
+                        design=(list[design], []), simulation=(SimulationSpec, SimulationSpec()),
+                        sweep=(SweepSpec | None, None))
+
+
+class RegionKeys(Spec):
+    """Pole-region keys shared by ``lmi-region``, ``robust-place`` and the LMI designs."""
+
+    alpha: NonNegative | None = None
+    """Decay rate: every pole has Re s <= -alpha, 1/s."""
+    min_damping: Annotated[float, Field(ge=0, lt=1)] | None = None
+    """Every pole's damping -cos(angle s) at least this (a conic sector)."""
+    max_frequency: Positive | None = None
+    """Every pole in the disk |s + disk_center| <= max_frequency, rad/s."""
+    disk_center: NonNegative = 0.0
+    """Centre of that disk on the negative real axis, 1/s."""
+
+    @model_validator(mode="after")
+    def _not_empty(self):
+        from ..model.region import Region
+
+        Region(self.alpha, self.min_damping, self.max_frequency, self.disk_center).check_not_empty()
+        return self
+
+
+@register
+class OpenLoopSpec(DesignSpec):
+    """``open-loop``: no control (the baseline of every comparison)."""
+
+    method: Literal["open-loop"]
+    """The method."""
+    design_function: ClassVar = "pole:open_loop"
+
+
+def _check_output(plant: Plant, output: str, key: str) -> None:
+    try:
+        plant.output_matrix(output)
+    except ProblemError as e:
+        raise ProblemError(e.message, key=key) from None
+
+
+@register
+class OutputFeedbackSpec(DesignSpec):
+    """``output-feedback``: ``u = -gain * y``, the paper's design."""
+
+    method: Literal["output-feedback"]
+    """The method."""
+    gain: float | Literal["max-damping"]
+    """The output gain (paper: 30.5), or ``"max-damping"``: the gain of the largest least damping."""
+    output: str = "v1"
+    """The measured output y: v<i>, x<i>, deflection<j> or coupler_deflection."""
+    design_function: ClassVar = "pole:output_feedback"
+
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        _check_output(plant, self.output, f"{where}.output")
+
+
+@register
+class PlaceSpec(DesignSpec):
+    """``place``: state feedback with the requested closed-loop poles."""
+
+    method: Literal["place"]
+    """The method."""
+    poles: list[float | str] = Field(min_length=1)
+    """One pole per state; complex ones as strings like ``"-0.3+0.4j"``, with their conjugates."""
+    design_function: ClassVar = "pole:place"
+
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        parse_poles(self.poles, plant.n_states, plant.n_inputs, f"{where}.poles")
+
+
+@register
+class RobustPlaceSpec(DesignSpec, RegionKeys):
+    """``robust-place``: nominal poles chosen to maximise the worst decay rate over the box."""
+
+    method: Literal["robust-place"]
+    """The method."""
+    max_gain: Positive
+    """Bound on ||K||_2, the force per unit of state: it keeps the traction finite."""
+    starts: Annotated[int, Field(ge=1, le=64)] = 8
+    """IPOPT starts (seeded pole sets inside the region); the best is kept."""
+    seed: Seed = 0
+    """Seed of the starting pole sets."""
+    design_function: ClassVar = "robust_place:robust_place"
+
+    def check(self, plant, problem, where):
+        from ..designs.robust_place import MAX_STATES
+
+        super().check(plant, problem, where)
+        if problem.uncertainty is None:
+            raise ProblemError("robust-place needs an [uncertainty] box", key=f"{where}.method")
+        if plant.n_inputs != 1:
+            raise ProblemError("robust-place needs a single powered unit (Ackermann)", key=f"{where}.method")
+        if plant.n_states > MAX_STATES:
+            raise ProblemError(f"robust-place is for plants with at most {MAX_STATES} states; this one has "
+                               f"{plant.n_states}", key=f"{where}.method")
+
+
+def _check_weights(spec, plant: Plant, where: str, with_Q: bool = True) -> None:
+    if with_Q and spec.Q is not None:
+        weight_matrix(spec.Q, plant.n_states, f"{where}.Q", positive=False)
+    weight_matrix(spec.R, plant.n_inputs, f"{where}.R", positive=True)
+
+
+@register
+class LqrSpec(DesignSpec):
+    """``lqr``: minimise the integral of x'Qx + u'Ru, by the solver named."""
+
+    method: Literal["lqr"]
+    """The method."""
+    Q: Matrix | None = None
+    """State weight: a number, the diagonal, or the full matrix (default I)."""
+    R: Matrix = 1.0
+    """Input weight, positive definite."""
+    solver: Literal["riccati", "cvxpy", "casadi"] = "riccati"
+    """SLICOT's Riccati solver, the H2 LMI in CVXPY + Clarabel, or Newton in CasADi."""
+    output_weights: dict[str, NonNegative] | None = None
+    """Extra weight ``w C_y' C_y`` on named outputs, e.g. ``{ coupler_deflection = 100 }``."""
+    design_function: ClassVar = "lqr:lqr"
+
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        _check_weights(self, plant, where)
+        for output in self.output_weights or {}:
+            _check_output(plant, output, f"{where}.output_weights.{output}")
+
+
+@register
+class LmiRegionSpec(DesignSpec, RegionKeys):
+    """``lmi-region``: every closed-loop pole in the region, nominal or over the whole box."""
+
+    method: Literal["lmi-region"]
+    """The method."""
+    robust: bool = False
+    """Hold the region over the whole [uncertainty] box (one Lyapunov matrix at the four vertices)."""
+    objective: Literal["gain", "none"] = "gain"
+    """Minimise a bound on ||K||, or take any feasible point."""
+    modeler: Literal["direct", "cvxpy"] = "direct"
+    """Assemble the LMIs for Clarabel directly, or through CVXPY (the reference)."""
+    design_function: ClassVar = "lmi:lmi_region"
+
+
+class _PerformanceSpec(DesignSpec, RegionKeys):
+    Q: Matrix | None = None
+    """State weight of the performance output (default I)."""
+    R: Matrix = 1.0
+    """Input weight of the performance output."""
+    disturbance: Literal["track", "car", "engine"] = "track"
+    """Where the disturbance forces act: every unit, the cars only, or the engine."""
+    robust: bool = False
+    """Hold over the whole [uncertainty] box (a guaranteed-cost design)."""
+
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        _check_weights(self, plant, where)
+
+
+@register
+class H2Spec(_PerformanceSpec):
+    """``h2``: least H2 norm from the disturbance forces to the weighted state and input."""
+
+    method: Literal["h2"]
+    """The method."""
+    design_function: ClassVar = "lmi:h2"
+
+
+@register
+class HinfSpec(_PerformanceSpec):
+    """``hinf``: least H-infinity norm from the disturbance forces to the weighted state and input."""
+
+    method: Literal["hinf"]
+    """The method."""
+    design_function: ClassVar = "lmi:hinf"
+
+
+@register
+class MpcSpec(DesignSpec):
+    """``mpc``: model predictive control with force limits (regulation or the speed task)."""
+
+    method: Literal["mpc"]
+    """The method."""
+    backend: Literal["casadi", "daqp", "cvxpy", "clipped-lqr"] = "casadi"
+    """QP solver: CasADi conic + DAQP, DAQP's warm workspace, CVXPY + DAQP; or the clipped-LQR baseline."""
+    dt: Positive = 0.1
+    """Sample time, s."""
+    horizon: Annotated[int, Field(ge=1, le=limits.MAX_HORIZON)] = 50
+    """Prediction horizon, samples."""
+    F_max: Positive | list[Positive]
+    """Traction limit, N: one number or one per powered unit."""
+    F_min: NonPositive | list[NonPositive] | None = None
+    """Braking limit, N (<= 0): one number or one per powered unit; default -F_max."""
+    dF_max: Positive | list[Positive] | None = None
+    """Rate limit |F_k - F_k-1|, N per sample: one number or one per powered unit."""
+    deflection_max: Positive | None = None
+    """Limit on every coupler's deflection, m (soft unless deflection_soft = false)."""
+    deflection_penalty: Positive = 1e4
+    """Exact L1 penalty of the soft deflection limit, per metre of excess (in units of the cost)."""
+    deflection_soft: bool = True
+    """Soft (penalised) or hard deflection limit."""
+    Q: Matrix | None = None
+    """Regulation: state weight (default I); not with v_ref."""
+    R: Matrix = 1.0
+    """Force weight; with several powered units it also shares the steady traction."""
+    v_ref: float | None = None
+    """The speed task: accelerate from rest to v_ref, m/s (offset-free)."""
+    velocity_weight: NonNegative = 10.0
+    """Speed task: weight of every unit's velocity error."""
+    deflection_weight: NonNegative = 10.0
+    """Speed task: weight of every coupler's deflection error from its cruise value."""
+    offset_free: bool = True
+    """Speed task: estimate and cancel the unknown constant force on every unit (grade, wrong mu)."""
+    observer_time_constant: Positive = 1.0
+    """Time constant of that disturbance estimate, s."""
+    robust: bool = False
+    """Multi-stage MPC over scenarios of the [uncertainty] box."""
+    scenarios: Literal["grid", "vertices"] = "grid"
+    """Scenarios: the 3 x 3 grid of {low, nominal, high} mu and k, or the nominal and the 4 vertices."""
+    branch_block: Annotated[int, Field(ge=1, le=100)] = 5
+    """Multi-stage: each scenario's later moves are held for this many steps (move blocking)."""
+    design_function: ClassVar = "mpc:mpc"
+
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        if self.v_ref is not None and self.Q is not None:
+            raise ProblemError("with v_ref the cost is set by velocity_weight and deflection_weight, not Q",
+                               key=f"{where}.Q")
+        _check_weights(self, plant, where)
+        if self.robust and self.backend == "clipped-lqr":
+            raise ProblemError("clipped LQR has no scenarios: robust = true needs a QP backend (daqp, casadi, "
+                               "cvxpy)", key=f"{where}.robust")
+        self._check_force_limits(plant, problem.simulation.grade, where)
+
+    def _check_force_limits(self, plant: Plant, grade: float, where: str) -> None:
+        """Limits per powered unit, and a speed the limits can hold on the nominal plant."""
+        m = plant.n_inputs
+        F_max = per_unit(self.F_max, m, f"{where}.F_max")
+        F_min = -F_max if self.F_min is None else per_unit(self.F_min, m, f"{where}.F_min")
+        if self.dF_max is not None:
+            per_unit(self.dF_max, m, f"{where}.dF_max")
+        if np.any(F_min >= F_max):
+            raise ProblemError(f"must be below F_max on every powered unit, got {F_min.tolist()} vs F_max "
+                               f"{F_max.tolist()}", key=f"{where}.F_min")
+        if self.v_ref is None:
+            return
+        # Holding v_ref takes the rolling resistance mu g sum(M) v_ref plus the grade's g sum(M) grade.
+        need = plant.g * sum(plant.masses) * (plant.mu * self.v_ref + grade)
+        if not F_min.sum() <= need <= F_max.sum():
+            limit = F_max.sum() if need > 0 else F_min.sum()
+            raise ProblemError(f"the force limits ({limit:.4g} N in all) cannot hold v_ref = {self.v_ref} m/s: "
+                               f"the resistance there is {need:.4g} N" + (f" with the grade {grade:g}" if grade else ""),
+                               key=f"{where}.F_max" if need > 0 else f"{where}.F_min")
+        from ..mpc.qp import traction_split
+
+        share = traction_split(weight_matrix(self.R, m, f"{where}.R", positive=True)) * need
+        if np.any(share > F_max) or np.any(share < F_min):
+            raise ProblemError(f"the steady traction at v_ref = {self.v_ref} m/s, shared by R, is "
+                               f"{[round(float(f), 4) for f in share]} N, outside the limits of a powered unit "
+                               "(R sets how the units share it)", key=f"{where}.R")
