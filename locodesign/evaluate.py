@@ -14,13 +14,12 @@ meaningful with the rigid-body mode:
   is reported as ``rigid_body_modes``);
 - control energy ``int F^2 dt`` is integrated exactly (Van Loan).
 
-Sample grids are bounded whatever the poles (:mod:`locodesign.limits`): the
-plotted responses have at most ``MAX_RESPONSE_SAMPLES`` samples and the
-metric grid at most :func:`~locodesign.limits.metric_samples`.  When the
-fastest mode is faster than such a grid resolves, peaks are still refined
-between samples (``expm``), and settling times come from the modal envelope
-(:func:`~locodesign.analysis.simulate.envelope_settling_time`), which no oscillation
-between samples can escape; the step used is reported as ``metric_step_s``.
+The metrics of linear designs come from :mod:`locodesign.analysis.metrics`, the
+one implementation the sweep uses too (exact between samples, so the grid does
+not matter).  Sample grids are bounded whatever the poles (:mod:`locodesign.limits`):
+the plotted responses have at most ``MAX_RESPONSE_SAMPLES`` samples and the
+metric grid at most :func:`~locodesign.limits.metric_samples`; the step used is
+reported as ``metric_step_s``.
 
 Responses and metrics of an MPC design come from its closed-loop simulation;
 its modal table is that of the linear gain it applies when no limit is active.
@@ -38,11 +37,10 @@ from . import limits
 from .design import Design, readonly
 from .errors import DesignError
 from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
+from .analysis.metrics import impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
+from .analysis.simulate import propagate, quadratic_integrals, settling_time
 from .model.plant import Plant
-from .analysis.simulate import envelope_settling_time, final_value, peak_abs, propagate, quadratic_integrals, settling_time
-
-RESOLVED = 0.05   # h |s| of the fastest mode at or below which a grid resolves it (20 samples per radian)
 
 
 @dataclass(frozen=True)
@@ -174,20 +172,6 @@ def _plot_grid(A, t_final, dt):
     return np.arange(n) * dt, dt
 
 
-def _metric_horizon(modal: ModalTable, t_final: float, A) -> tuple[float, float]:
-    """Horizon long enough for the slowest mode to decay (e^-12), and a step that
-    resolves the fastest; capped so that a nearly marginal mode cannot blow up,
-    and at most :func:`~locodesign.limits.metric_samples` samples."""
-    sigma = modal.spectral_abscissa
-    T = t_final if not sigma < 0 else max(t_final, 12.0 / -sigma)
-    T = min(T, 200.0 * t_final)
-    w = modal.frequency[modal.moving]
-    w_max = w.max() if len(w) else 1.0
-    h = min(T / 4000, RESOLVED / w_max)
-    h = max(h, T / (limits.metric_samples(len(A)) - 1))
-    return T, h
-
-
 def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     K = design.K
     A = design.closed_loop_A(plant)
@@ -204,37 +188,20 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     responses = {name: _response(plant, K, t, X) for name, X in
                  (("impulse", impulse), ("step", step), ("initial", initial))}
 
-    # Metrics on a horizon long enough to see the slowest mode settle.
-    T, hm = _metric_horizon(modal, t_final, A)
-    n_m = min(int(np.ceil(T / hm)), limits.metric_samples(len(A)) - 1) + 1
-    tm = np.arange(n_m) * hm
-    Xm = propagate(expm(A * hm), B0, n_m)
-    metrics = {}
-    tol = rigid_tolerance(A)
-    unstable = modal.spectral_abscissa > 0
+    # Metrics: the one batched implementation the sweep uses too, here for one closed loop.
     w = modal.frequency[modal.moving]
-    coarse = len(w) > 0 and hm * w.max() > RESOLVED
-    for label, C in (("v1", plant.C), ("deflection", plant.deflection_matrix[:1])):
-        if C.shape[0] == 0:
-            continue
-        y = Xm @ C[0]
-        yf = None if unstable else final_value(A, B0, C, tol)
-        if yf is None:
-            value = float("inf")
-        elif coarse:
-            value = envelope_settling_time(A, B0, C[0], float(yf[0]), band, tm, y, tol)
-        else:
-            value = settling_time(tm, y, float(yf[0]), band)
-        metrics[f"settling_time_{label}"] = value
-    metrics["peak_deflection"] = max((peak_abs(A, tm, Xm, c) for c in plant.deflection_matrix), default=0.0)
+    sa, w_max = np.array([modal.spectral_abscissa]), np.array([w.max() if len(w) else 1.0])
+    metrics = {name: float(v[0]) for name, v in impulse_metrics(
+        A[None], B0, plant.C[0], plant.deflection_matrix, K, t_final, band, rigid_tolerance(A), sa, w_max).items()}
     if K is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
-    else:
-        metrics["peak_force"] = max(peak_abs(A, tm, Xm, row) for row in K)
+    elif np.isfinite(metrics["metric_step_s"]):
+        T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, plant.n_states)
+        Xm = sample(A[None], B0, hm, n_m)[:, 0]
         Md = quadratic_integrals(A, K.T @ K, hm)
         metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
-    metrics["metric_horizon_s"] = float(T)
-    metrics["metric_step_s"] = float(hm)
+    else:
+        metrics["control_energy"] = float("inf")
     return responses, metrics
 
 

@@ -147,10 +147,13 @@ def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=Non
 
 # -- response metrics, batched ------------------------------------------------------------------
 def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
-    """Settling times, peak deflection and peak force of the impulse response at each point."""
-    from scipy.linalg import expm
+    """Settling times, peak deflection and peak force of the impulse response at each point.
 
-    from .analysis.simulate import final_value
+    Points of similar time scales share one sample grid (groups of at most 256); the metrics
+    themselves are :func:`locodesign.analysis.metrics.impulse_metrics`, exactly what the
+    evaluator computes for one design.
+    """
+    from .analysis.metrics import impulse_metrics, metric_grid
 
     mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
     A = plant.A_at(mus, ks) - (plant.B @ K)[None]
@@ -161,79 +164,24 @@ def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
     w = np.where(moving, np.abs(roots), 0.0).max(axis=1)
     out = {m: np.full(len(mus), np.nan) for m in RESPONSE_METRICS}
     b0 = np.asarray(plant.B[:, 0])
-    C_v, C_d = plant.C[0], plant.deflection_matrix[0]
+    K_rows = None if not np.any(K) else np.atleast_2d(K)
     stable = sa < 0
-    # Group points of similar time scales so one sample grid serves the whole chunk.
     order = np.argsort(np.where(stable, sa, 0.0))
-    per_group = max(1, min(256, RESPONSE_BATCH_VALUES // (40_001 * plant.n_states)))
-    for group in np.array_split(order, max(1, math.ceil(len(order) / per_group))):
-        g = group[stable[group]]
-        for i in group[~stable[group]]:
-            out["settling_time_v1"][i] = out["settling_time_deflection"][i] = np.inf
-            out["peak_deflection"][i] = out["peak_force"][i] = np.inf
-        if not len(g):
-            continue
-        T = min(max(t_final, 12.0 / -sa[g].max()), 200.0 * t_final)
-        h = max(min(T / 4000, 0.05 / max(w[g].max(), 1e-12)), T / 40_000)
-        n = int(math.ceil(T / h)) + 1
-        Phi = expm(A[g] * h)
-        X = np.empty((n, len(g), plant.n_states))
-        X[0] = b0
-        P = Phi
-        filled = 1
-        while filled < n:                      # doubling: X[filled:2 filled] = Phi^filled X[:filled]
-            take = min(filled, n - filled)
-            X[filled:filled + take] = np.einsum("gij,tgj->tgi", P, X[:take])
-            filled += take
-            P = P @ P
-        t = np.arange(n) * h
-        for label, c in (("v1", C_v), ("deflection", C_d)):
-            y = X @ c
-            finals = np.array([_final(final_value, A[j], b0, c, tol) for j in g])
-            out[f"settling_time_{label}"][g] = _settling_batch(t, y, finals, band)
-        out["peak_deflection"][g] = _peak_batch(np.abs(X @ C_d))
-        out["peak_force"][g] = _peak_batch(np.abs(X @ K[0]))
+    # Groups of similar time scales share a grid; each group's samples x points x states within budget.
+    samples = np.array([metric_grid(sa[i], w[i], t_final, plant.n_states)[2] if stable[i] else 1 for i in order])
+    start = 0
+    while start < len(order):
+        stop = start + 1
+        while (stop < len(order) and stop - start < 256
+               and samples[start:stop + 1].max() * (stop + 1 - start) * plant.n_states <= RESPONSE_BATCH_VALUES):
+            stop += 1
+        group = order[start:stop]
+        values = impulse_metrics(A[group], b0, plant.C[0], plant.deflection_matrix, K_rows, t_final, band, tol,
+                                 sa[group], w[group])
+        for m in RESPONSE_METRICS:
+            out[m][group] = values[m]
+        start = stop
     return out
-
-
-def _final(final_value, A, b0, c, tol):
-    v = final_value(A, b0, c[None, :], tol)
-    return np.nan if v is None else float(v[0])
-
-
-def _settling_batch(t, y, finals, band):
-    err = np.abs(y - finals[None, :])
-    peak = err.max(axis=0)
-    limit = band * peak
-    outside = err > limit[None, :]
-    last = len(t) - 1 - np.argmax(outside[::-1], axis=0)
-    result = np.empty(y.shape[1])
-    for j in range(y.shape[1]):
-        if not np.isfinite(finals[j]):
-            result[j] = np.inf
-        elif not peak[j] > 0:
-            result[j] = 0.0
-        elif last[j] >= len(t) - 1:
-            result[j] = np.inf
-        else:
-            i = last[j]
-            e0, e1 = err[i, j], err[i + 1, j]
-            frac = (e0 - limit[j]) / (e0 - e1) if e0 != e1 else 0.0
-            result[j] = t[i] + frac * (t[i + 1] - t[i])
-    return result
-
-
-def _peak_batch(y):
-    """Column maxima refined by a parabola through the best sample and its neighbours."""
-    i = np.argmax(y, axis=0)
-    cols = np.arange(y.shape[1])
-    peak = y[i, cols]
-    inner = (i > 0) & (i < len(y) - 1)
-    a, b, c = y[np.maximum(i - 1, 0), cols], peak, y[np.minimum(i + 1, len(y) - 1), cols]
-    denom = a - 2 * b + c
-    with np.errstate(invalid="ignore", divide="ignore"):
-        refined = b - (a - c) ** 2 / (8 * denom)
-    return np.where(inner & (denom < 0), np.maximum(refined, peak), peak)
 
 
 # -- chunks: the unit of work that runs anywhere -------------------------------------------------

@@ -59,11 +59,24 @@ def test_sweep_at_the_nominal_point_equals_the_evaluator(paper_problem, name):
     modal = modal_metrics_grid(p, d.K, np.array([p.mu, 0.005]), np.array([p.k, 7.0]))
     assert modal["spectral_abscissa"][0, 0] == pytest.approx(ev.metrics["spectral_abscissa"], rel=1e-12)
     assert modal["min_damping"][0, 0] == pytest.approx(ev.metrics["min_damping"], rel=1e-12)
-    resp = response_metrics_points(p, d.K, np.array([p.mu]), np.array([p.k]), 0.02, 60.0)
-    for metric in ("settling_time_v1", "settling_time_deflection"):
-        assert resp[metric][0] == pytest.approx(ev.metrics[metric], abs=0.02)
-    for metric in ("peak_deflection", "peak_force"):
-        assert resp[metric][0] == pytest.approx(ev.metrics[metric], rel=1e-4)
+    assert_responses_agree(p, d, ev)
+
+
+def assert_responses_agree(p, d, ev):
+    """The sweep's response metrics at the design's own point equal the evaluator's to 1e-9 relative,
+    also when the point shares its sample grid with a slower one (another step and horizon)."""
+    slow_mu = 0.25 * p.mu   # a slower plant in the same group: a longer horizon, another step
+    resp = response_metrics_points(p, d.K, np.array([p.mu, slow_mu]), np.array([p.k, p.k]), 0.02, 60.0)
+    for metric in ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force"):
+        assert resp[metric][0] == pytest.approx(ev.metrics[metric], rel=1e-9), metric
+
+
+def test_sweep_equals_the_evaluator_on_a_three_unit_train():
+    from locodesign.problem import LqrSpec
+
+    p = ld.Plant((50.0, 25.0, 30.0), (5.0, 5.0), 0.002, powered=(0,))   # a sweep sets every coupler to k
+    d = ld.run_design(LqrSpec(name="l", method="lqr", Q=[10.0, 1.0, 10.0, 1.0, 10.0, 1.0], R=0.01), p)
+    assert_responses_agree(p, d, ld.evaluate(d, t_final=60.0))
 
 
 def test_robust_lmi_design_is_in_its_region_on_every_grid_point(tmp_path):

@@ -1,0 +1,277 @@
+"""The one implementation of every response metric, batched over plants: the evaluator calls it
+with one closed loop, the sweep with thousands, and both get the same numbers.
+
+The response of ``x' = A x`` from ``x0`` is sampled exactly on a uniform grid
+(:func:`metric_grid`: long enough for the slowest mode to decay by e^12, a step
+that resolves the fastest), and every metric is then made exact between the
+samples: the peak of ``|c' x(t)|`` by Newton's method on ``c' A x(t) = 0`` from
+the best sample, the settling time by Newton's method on
+``|c' x(t) - y_final| = band * peak`` from the last sample outside the band,
+with ``x(t_k + s) = expm(A s) x_k`` (batched ``expm``).  So the numbers do not
+depend on the grid: two grids give the same settling time and peak to about
+1e-12, which is why a sweep, whose points share a grid, agrees with the
+evaluator to 1e-9.
+
+On a grid too coarse for its fastest mode (the sample cap,
+:func:`locodesign.limits.metric_samples`), an oscillation can hide between
+samples: the settling time is then the envelope bound of
+:func:`locodesign.analysis.simulate.envelope_settling_time` (late, never early).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.linalg import expm
+
+from .. import limits
+from .simulate import envelope_settling_time, final_value
+
+RESOLVED = 0.05          # sample step x fastest mode (rad): 20 samples per radian
+DECAY = 12.0             # the metric horizon lets the slowest mode decay by e^12
+MAX_HORIZON_FACTOR = 200.0   # ... but at most this many times t_final (a nearly marginal mode)
+NEWTON_STEPS = 8
+
+
+def metric_grid(spectral_abscissa: float, w_max: float, t_final: float, n_states: int) -> tuple[float, float, int]:
+    """``(T, h, n)``: horizon (s), step (s) and number of samples of the metric grid.
+
+    Parameters
+    ----------
+    spectral_abscissa : float
+        Largest real part of the moving modes (1/s); the horizon is ``12 / -sigma`` when stable.
+    w_max : float
+        Largest modulus of the moving modes (rad/s); the step resolves it (``RESOLVED``).
+    t_final : float
+        The responses' length, s: the horizon is at least that, at most ``MAX_HORIZON_FACTOR`` times.
+    n_states : int
+        States per plant, for the sample cap.
+    """
+    sigma = spectral_abscissa
+    T = t_final if not sigma < 0 else max(t_final, DECAY / -sigma)
+    T = min(T, MAX_HORIZON_FACTOR * t_final)
+    h = min(T / 4000, RESOLVED / max(w_max, 1e-300))
+    cap = limits.metric_samples(n_states)
+    h = max(h, T / (cap - 1))
+    return T, h, min(int(math.ceil(T / h)), cap - 1) + 1
+
+
+def sample(A: np.ndarray, x0: np.ndarray, h: float, n: int) -> np.ndarray:
+    """``x(k h)`` for ``k < n`` of every plant of the stack ``A`` (g, m, m): shape (n, g, m).
+
+    Exact (``expm(A h)``), its powers by doubling: ``log2(n)`` batched products.
+    """
+    A = np.asarray(A, dtype=float)
+    Phi = _expm(A * h)
+    X = np.empty((n, A.shape[0], A.shape[1]))
+    X[0] = x0
+    P, filled = Phi, 1
+    while filled < n:
+        take = min(filled, n - filled)
+        X[filled:filled + take] = np.einsum("gij,tgj->tgi", P, X[:take])
+        filled += take
+        P = P @ P
+    return X
+
+
+TAYLOR_TERMS = 18        # of expm(A s) x where ||A s||_1 <= 1: the remainder is below 1/19! ~ 1e-17
+
+
+def _expm(M: np.ndarray) -> np.ndarray:
+    """``expm`` of a stack of small matrices: the Taylor series where ``||M||_1 <= 1`` (a step that
+    resolves the modes: exact to roundoff, in batched products), scipy's ``expm`` otherwise."""
+    if np.abs(M).sum(axis=-2).max(initial=0.0) > 1.0:
+        return expm(M)
+    E = np.broadcast_to(np.eye(M.shape[-1]), M.shape).copy()
+    term = E.copy()
+    for j in range(1, TAYLOR_TERMS + 1):
+        term = term @ M / j
+        E += term
+    return E
+
+
+def _states(A: np.ndarray, X_start: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """``expm(A_g s_g) x_g`` for every plant g.
+
+    Within a few samples of the grid ``||A s||`` is small, where the Taylor series (in
+    batched matrix-vector products) is exact to roundoff and a hundred times cheaper than
+    ``expm`` per matrix; larger steps (a coarse grid) take ``expm``.
+    """
+    s = np.asarray(s, dtype=float)
+    norm = np.abs(A).sum(axis=1).max(axis=1) * np.abs(s)
+    if norm.max(initial=0.0) > 1.0:
+        return np.einsum("gij,gj->gi", expm(A * s[:, None, None]), X_start)
+    y = np.array(X_start, dtype=float)
+    term = y.copy()
+    for j in range(1, TAYLOR_TERMS + 1):
+        term = np.einsum("gij,gj->gi", A, term) * (s / j)[:, None]
+        y += term
+    return y
+
+
+def _newton(A, X_start, s0, lo, hi, residual):
+    """Newton's method on ``residual(x, A x, A^2 x) -> (r, dr/ds)`` at ``x(s) = expm(A s) X_start``,
+    for every plant at once, ``s`` kept in ``[lo, hi]``."""
+    s = np.clip(s0, lo, hi)
+    A2 = A @ A
+    for _ in range(NEWTON_STEPS):
+        x = _states(A, X_start, s)
+        r, dr = residual(x, np.einsum("gij,gj->gi", A, x), np.einsum("gij,gj->gi", A2, x))
+        step = np.where(np.abs(dr) > 0, r / np.where(dr == 0, 1.0, dr), 0.0)
+        s = np.clip(s - step, lo, hi)
+    return s
+
+
+def peaks(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray, offsets: np.ndarray | None = None
+          ) -> np.ndarray:
+    """``max_t |r' x(t) - offset|`` over the rows ``r`` for every plant: (g,), exact between samples.
+
+    From the best sample, Newton's method on ``d/dt r'x = r' A x = 0`` inside the two sample
+    intervals around it; the refined value is kept only where it is the same peak (same sign)
+    and not below the best sample.  ``offsets`` (g,): one per plant (the final value), with one row.
+    """
+    g = A.shape[0]
+    h = t[1] - t[0]
+    cols = np.arange(g)
+    offsets = np.zeros(g) if offsets is None else np.asarray(offsets, dtype=float)
+    best = np.zeros(g)
+    for r in np.atleast_2d(rows):
+        e = X @ r - offsets[None, :]                 # (n, g)
+        i = np.argmax(np.abs(e), axis=0)
+        sampled = np.abs(e[i, cols])
+        sign = np.sign(e[i, cols])
+        start = np.maximum(i - 1, 0)
+        span = (np.minimum(i + 1, len(t) - 1) - start) * h
+        s = _newton(A, X[start, cols], (i - start) * h, 0.0, span, lambda x, ax, a2x: (ax @ r, a2x @ r))
+        value = _states(A, X[start, cols], s) @ r - offsets
+        best = np.maximum(best, np.where((np.sign(value) == sign) & (np.abs(value) >= sampled),
+                                         np.abs(value), sampled))
+    return best
+
+
+GRAZE = 1e-2   # a sampled local maximum this close below the band may exceed it between samples
+
+
+def settling_times(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray, finals: np.ndarray,
+                   band: float, coarse: np.ndarray, tol: float) -> np.ndarray:
+    """Last time ``|c'x(t) - y_final|`` leaves ``band`` times its (exact) peak, for every plant: (g,).
+
+    ``finals`` NaN: the output does not settle (inf).  0 where it never leaves the band, inf where
+    it is outside at the end of the grid.  Exact, whatever the grid: every sampled local maximum
+    of the error that comes within ``GRAZE`` of the band is refined (it may cross the band between
+    samples), the last excursion outside is the later of those and of the last sample outside,
+    and the crossing after it is found by Newton's method.  Where ``coarse``, the envelope bound.
+    """
+    g = A.shape[0]
+    h = t[1] - t[0]
+    result = np.full(g, np.inf)
+    ok = np.isfinite(finals)
+    if not ok.any():
+        return result
+    finals0 = np.where(ok, finals, 0.0)
+    y = X @ c
+    e = y - finals0[None, :]
+    err = np.abs(e)
+    limit = band * peaks(A, t, X, c[None, :], finals0)
+    outside = err > limit[None, :]
+    last = np.where(outside.any(axis=0), len(t) - 1 - np.argmax(outside[::-1], axis=0), -1)
+    # Excursions between samples: refine the sampled local maxima just below the band, all at once.
+    interior = (err[1:-1] >= err[:-2]) & (err[1:-1] >= err[2:]) & (err[1:-1] > (1 - GRAZE) * limit[None, :])
+    k, j = np.nonzero(interior)
+    k = k + 1
+    later = k > last[j]
+    k, j = k[later], j[later]
+    start = np.full(g, np.nan)          # the start of the interval in which the last crossing lies
+    stop_index = np.minimum(last + 1, len(t) - 1)
+    start[last >= 0] = t[last[last >= 0]]
+    if len(k):
+        sign = np.sign(e[k, j])
+        s = _newton(A[j], X[k - 1, j], np.full(len(k), h), 0.0, 2 * h,
+                    lambda x, ax, a2x: (ax @ c, a2x @ c))
+        value = sign * (_states(A[j], X[k - 1, j], s) @ c - finals0[j])
+        above = value > limit[j]
+        for kk, jj, ss in zip(k[above], j[above], s[above]):   # few: the excursions that graze the band
+            tau = t[kk - 1] + ss
+            if not np.isfinite(start[jj]) or tau > start[jj]:
+                start[jj] = tau
+                stop_index[jj] = min(kk + 1, len(t) - 1)
+    never = ok & ~np.isfinite(start)
+    result[never] = 0.0
+    idx = np.nonzero(ok & np.isfinite(start) & (err[stop_index, np.arange(g)] <= limit))[0]
+    if len(idx):
+        a, b = start[idx], t[stop_index[idx]]
+        i0 = np.floor(a / h + 1e-9).astype(int)
+        x_a = _states(A[idx], X[i0, idx], a - t[i0])
+        e_a = x_a @ c - finals0[idx]
+        sign = np.sign(e_a)
+        e_b = err[stop_index[idx], idx]
+        frac = np.clip((np.abs(e_a) - limit[idx]) / np.maximum(np.abs(e_a) - e_b, 1e-300), 0.0, 1.0)
+        Li, fi = limit[idx], finals0[idx]
+        s = _newton(A[idx], x_a, frac * (b - a), 0.0, b - a,
+                    lambda x, ax, a2x: (sign * (x @ c - fi) - Li, sign * (ax @ c)))
+        crossed = np.abs(sign * (_states(A[idx], x_a, s) @ c - fi) - Li) <= 1e-9 * np.maximum(Li, 1e-300)
+        result[idx] = a + np.where(crossed, s, frac * (b - a))
+    for jj in np.nonzero(coarse & ok & np.isfinite(result))[0]:
+        result[jj] = envelope_settling_time(A[jj], X[0, jj], c, float(finals[jj]), band, t, y[:, jj], tol)
+    return result
+
+
+def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_rows: np.ndarray,
+                    force_rows: np.ndarray | None, t_final: float, band: float, tol: float,
+                    spectral_abscissa: np.ndarray, w_max: np.ndarray) -> dict[str, np.ndarray]:
+    """Settling times of v1 and of the first coupler's deflection, peak deflection (every coupler)
+    and peak force (every row of K) of ``x' = A x`` from ``x0``, for a stack of closed loops.
+
+    Parameters
+    ----------
+    A : ndarray, (g, n, n)
+        Closed-loop matrices that share the grid (stable ones; others get inf).
+    x0 : ndarray, (n,)
+        Initial state (the impulse: ``B`` of the engine).
+    C_v1 : ndarray, (n,)
+    deflection_rows : ndarray, (N - 1, n)
+    force_rows : ndarray or None, (m, n)
+        Rows of ``K`` (the force is ``-K x``); None or empty for no feedback (peak force 0).
+    t_final, band, tol : float
+        Responses' length (s), settling band (fraction of the peak), rigid-body tolerance.
+    spectral_abscissa, w_max : ndarray, (g,)
+        Of the moving modes of each plant (1/s, rad/s): the metric grid takes the group's worst.
+
+    Returns
+    -------
+    dict
+        ``settling_time_v1``, ``settling_time_deflection``, ``peak_deflection``, ``peak_force``,
+        ``metric_horizon_s``, ``metric_step_s``: arrays (g,).
+    """
+    A = np.asarray(A, dtype=float)
+    g, n = A.shape[0], A.shape[1]
+    stable = spectral_abscissa < 0
+    out = {m: np.full(g, np.inf) for m in ("settling_time_v1", "settling_time_deflection", "peak_deflection",
+                                           "peak_force")}
+    out["metric_horizon_s"] = np.full(g, np.nan)
+    out["metric_step_s"] = np.full(g, np.nan)
+    idx = np.nonzero(stable)[0]
+    if not len(idx):
+        return out
+    T, h, n_samples = metric_grid(float(spectral_abscissa[idx].max()), float(w_max[idx].max()), t_final, n)
+    As = A[idx]
+    X = sample(As, x0, h, n_samples)
+    t = np.arange(n_samples) * h
+    coarse = h * w_max[idx] > RESOLVED
+    for label, c in (("v1", C_v1), ("deflection", deflection_rows[0] if len(deflection_rows) else None)):
+        if c is None:
+            out[f"settling_time_{label}"][idx] = 0.0
+            continue
+        finals = np.array([_final(As[j], x0, c, tol) for j in range(len(idx))])
+        out[f"settling_time_{label}"][idx] = settling_times(As, t, X, c, finals, band, coarse, tol)
+    out["peak_deflection"][idx] = peaks(As, t, X, deflection_rows) if len(deflection_rows) else 0.0
+    out["peak_force"][idx] = peaks(As, t, X, force_rows) if force_rows is not None and len(force_rows) else 0.0
+    out["metric_horizon_s"][idx] = T
+    out["metric_step_s"][idx] = h
+    return out
+
+
+def _final(A, x0, c, tol) -> float:
+    value = final_value(A, x0, c[None, :], tol)
+    return np.nan if value is None else float(value[0])
