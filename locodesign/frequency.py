@@ -168,10 +168,11 @@ def loop_margins(A, B, K, omega=None) -> Margins:
     ``(2n + 1)``-square QZ (the pencil) and one real Schur form of ``A``, all
     ``O(n^3)`` and no polynomial; polishing is ``O(n^2)`` per frequency,
     vectorised over the candidates (about 40 bisection steps).  Measured on
-    the project's shared 2-core machine: about 2 ms for the paper plant
-    (4 states), 0.15 s for a 50-unit train (100 states), 0.5 to 1 s for a
-    100-unit train (200 states), of which the 400 x 400 eigenvalues and the
-    401 x 401 QZ take most.
+    the project's 2-core machine with one BLAS thread: about 1 ms for the
+    paper plant (4 states), 0.07 s for a 50-unit train (100 states), 0.4 s
+    for a 100-unit train (200 states), of which the 400 x 400 eigenvalues
+    and the 401 x 401 QZ take most (multithreaded BLAS competing with other
+    jobs on the same two cores made it several times slower).
 
     References
     ----------

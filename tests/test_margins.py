@@ -203,7 +203,7 @@ def test_bad_shapes_name_the_matrix(B, K, message):
 def test_long_train_crossing_is_exact(units):
     # Up to 200 states (python-control's polynomials are no reference there): the crossing is
     # checked on the direct frequency response (a batched solve, no Schur form).  The cost,
-    # about 0.5 s for 200 states on an idle 2-core machine, is measured outside the tests.
+    # about 0.4 s for 200 states with one BLAS thread, is measured outside the tests.
     p = ld.Plant.train(units)
     A, B = np.asarray(p.A), np.asarray(p.B)
     K, _ = riccati_gain(A, B, np.eye(2 * units), np.array([[0.01]]))
