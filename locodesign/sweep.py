@@ -27,7 +27,7 @@ import numpy as np
 from . import limits
 from .errors import ProblemError, clip
 from .analysis.modal import rigid_tolerance
-from .model.region import Region
+from .model.region import REGION_TOL, Region
 
 MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
 RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
@@ -90,7 +90,7 @@ def _modal_from_roots(roots, tol, region: Region | None):
     with np.errstate(invalid="ignore", divide="ignore"):
         zeta = np.where(moving, -roots.real / np.abs(roots), np.inf).min(axis=-1)
     margin = (region or Region(alpha=0.0)).margin(roots)
-    inside = np.where(moving, margin, -np.inf).max(axis=-1) <= 1e-9
+    inside = np.where(moving, margin, -np.inf).max(axis=-1) <= REGION_TOL
     none = ~moving.any(axis=-1)
     return (np.where(none, np.nan, sa), np.where(none, np.nan, zeta), inside.astype(float))
 

@@ -46,8 +46,9 @@ def test_nominal_region_design_leaves_the_box(robust_box):
     problem, designs = robust_box
     d = designs["region-nominal"]
     region = Region.from_spec(problem.design_spec("region-nominal"))
-    assert poles_in_region(problem.plant, d.K, Box.from_bounds((0.001, 0.001), (2.5, 10.0)), region) <= 0 or \
-        d.details["worst_case"]["region_margin"] > 0
+    # The dense check reports it (measured 0.121 1/s), and an independent scan of the box agrees.
+    assert d.details["worst_case"]["region_margin"] > 0.05
+    assert poles_in_region(problem.plant, d.K, problem.box, region) > 0.05
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -59,10 +60,12 @@ def test_random_boxes_random_regions(seed):
                          min_damping=float(rng.uniform(0.2, 0.6)), max_frequency=float(rng.uniform(1.5, 4)))
     plant = Plant.paper().with_parameters(mu=box.mu.center, k=box.k.center)
     d = lmi_region(plant, spec, box)
-    assert d.status in ("ok", "infeasible")
     if d.status == "ok":
         assert d.certificate.passed
         assert poles_in_region(plant, d.K, box, Region.from_spec(spec)) <= 0
+    else:
+        # Infeasible must be proved, not assumed: the least achievable largest LMI eigenvalue is positive.
+        assert d.status == "infeasible" and d.details["infeasibility"] > 0
 
 
 def test_h2_lmi_without_region_equals_lqr_from_riccati():

@@ -157,3 +157,22 @@ def _poly(A: np.ndarray) -> np.ndarray:
     eig = np.linalg.eigvals(A)
     flat = eig.reshape(-1, eig.shape[-1])
     return np.real(np.array([np.poly(e)[1:] for e in flat])).reshape(A.shape[:-2] + (A.shape[-1],))
+
+
+def match_poles(requested, achieved) -> np.ndarray:
+    """``achieved`` reordered to pair with ``requested`` at least total distance (an optimal
+    assignment, so a near-repeated pair cannot be matched twice as a greedy match can)."""
+    from scipy.optimize import linear_sum_assignment
+
+    requested = np.asarray(requested, dtype=complex)
+    achieved = np.asarray(achieved, dtype=complex)
+    _, order = linear_sum_assignment(np.abs(requested[:, None] - achieved[None, :]))
+    return achieved[order]
+
+
+def relative_pole_error(requested, achieved) -> float:
+    """``max |p - a| / |p|`` over the matched pairs (absolute for a pole at 0)."""
+    requested = np.asarray(requested, dtype=complex)
+    matched = match_poles(requested, achieved)
+    scale = np.where(requested == 0, 1.0, np.abs(requested))
+    return float(np.max(np.abs(matched - requested) / scale))

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
+from ..analysis.spectrum import match_poles, relative_pole_error
 from ..analysis.modal import matrix_modal_table, rigid_tolerance
 from ..model.plant import Plant
 from .weights import parse_poles
@@ -121,29 +122,12 @@ def place(plant: Plant, spec, box=None) -> Design:
     elapsed = time.perf_counter() - start
     K = result.gain_matrix
     achieved = np.linalg.eigvals(plant.A - plant.B @ K)
-    error = _pole_match_error(requested, achieved)
+    error = relative_pole_error(requested, achieved)
     _, V = np.linalg.eig(plant.A - plant.B @ K)
-    details = {"requested_poles": requested, "achieved_poles": _match_order(requested, achieved),
+    details = {"requested_poles": requested, "achieved_poles": match_poles(requested, achieved),
                "relative_pole_error": error, "eigenvector_condition": float(np.linalg.cond(V))}
     cert = Certificate("eigenvalues", bool(error <= 1e-8), {"relative_pole_error": error}, 1e-8,
                        "numpy eigvals of A - BK matched to the requested poles")
     solver = SolverInfo("scipy.signal.place_poles (YT)", "converged" if result.rtol <= 1e-10 or plant.n_inputs == 1
                         else f"rtol {result.rtol:.2g}", int(result.nb_iter), elapsed)
     return Design(spec.name, spec.method, plant, "ok", K, solver, cert, details=details)
-
-
-def _match_order(requested: np.ndarray, achieved: np.ndarray) -> np.ndarray:
-    """``achieved`` reordered to pair with ``requested`` (greedy nearest match)."""
-    left = list(achieved)
-    out = []
-    for p in requested:
-        j = int(np.argmin([abs(p - a) for a in left]))
-        out.append(left.pop(j))
-    return np.array(out)
-
-
-def _pole_match_error(requested: np.ndarray, achieved: np.ndarray) -> float:
-    """max |requested - achieved| / |requested| after pairing (absolute for a pole at 0)."""
-    matched = _match_order(requested, achieved)
-    scale = np.where(requested == 0, 1.0, np.abs(requested))
-    return float(np.max(np.abs(matched - requested) / scale))

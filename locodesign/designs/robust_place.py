@@ -22,7 +22,7 @@ smooth in p and differentiated by CasADi:
 
 IPOPT solves it from several starting pole sets inside the region (seeded),
 and the best is kept.  The result is then verified independently: numpy
-eigenvalues on a 41 x 41 grid of the box plus 2000 random points.  The
+eigenvalues at the box's vertices, a 41 x 41 grid and 2000 random points.  The
 certificate passes when that dense worst case is no worse than the optimised
 one (the worst case sits at the scenarios, normally a vertex) and the nominal
 poles are in the region.  Why this objective: the spectral abscissa is the
@@ -40,7 +40,9 @@ import numpy as np
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
 from ..model.plant import Plant
+from ..analysis.spectrum import relative_pole_error
 from ..model.region import Region
+from ._box_check import dense_box_check
 
 MAX_STATES = 8
 
@@ -239,25 +241,23 @@ def _starts(plant, region, n_pairs, count, seed):
         yield x0 + [0.0]
 
 
+POLE_TOL = 1e-6      # relative: achieved nominal poles against the optimised ones
+WORST_TOL = 1e-6     # 1/s: the dense worst case may exceed the optimised one by this (the scenarios are a subset)
+
+
 def _verify(plant, K, box, region, poles, optimised_worst, max_gain):
     """Dense numpy check of the box: the reported worst case must hold."""
-    pts = box.dense_points(41, 2000, seed=7)
-    eig = np.linalg.eigvals(plant.A_at(pts[:, 0], pts[:, 1]) - (plant.B @ K)[None])
-    sa = eig.real.max(axis=1)
-    i = int(np.argmax(sa))
-    dense_worst = float(sa[i])
+    checked = dense_box_check(plant, K, box, lambda eig: eig.real.max(axis=1))
     nominal_margin = float(region.margin(poles).max()) if not region.empty_spec else float(poles.real.max())
-    achieved = np.linalg.eigvals(plant.A - plant.B @ K)
-    pole_error = float(np.max(np.abs(np.sort_complex(achieved) - np.sort_complex(poles)) / np.abs(poles)))
+    pole_error = relative_pole_error(poles, np.linalg.eigvals(plant.A - plant.B @ K))
     gain_excess = float(np.linalg.norm(K) - max_gain)
-    checks = {"dense_worst_spectral_abscissa": dense_worst, "optimised_worst_spectral_abscissa": optimised_worst,
-              "dense_minus_optimised": dense_worst - optimised_worst, "nominal_region_margin": nominal_margin,
+    checks = {"dense_worst_spectral_abscissa": checked.worst, "optimised_worst_spectral_abscissa": optimised_worst,
+              "dense_minus_optimised": checked.worst - optimised_worst, "nominal_region_margin": nominal_margin,
               "relative_pole_error": pole_error, "gain_excess": gain_excess}
-    tol = 1e-6
-    passed = (dense_worst <= optimised_worst + tol and nominal_margin <= tol and pole_error <= 1e-6
-              and gain_excess <= tol * max_gain)
-    worst = {"spectral_abscissa": dense_worst, "mu": float(pts[i, 0]), "k": float(pts[i, 1]), "points": len(pts)}
-    cert = Certificate("eigenvalues", bool(passed), checks, tol,
-                       "numpy eigenvalues of A(mu, k) - BK on a 41x41 grid and 2000 random points of the box; "
-                       "the nominal poles against the region; ||K|| against max_gain")
-    return cert, worst
+    passed = (checked.worst <= optimised_worst + WORST_TOL and nominal_margin <= WORST_TOL
+              and pole_error <= POLE_TOL and gain_excess <= WORST_TOL * max_gain)
+    cert = Certificate("eigenvalues", bool(passed), checks, WORST_TOL,
+                       f"numpy eigenvalues of A(mu, k) - BK at {checked.described}: the worst spectral abscissa "
+                       f"within {WORST_TOL:g} of the optimised one; the nominal poles against the region and the "
+                       f"optimised poles (relative {POLE_TOL:g}); ||K|| against max_gain")
+    return cert, checked.as_dict("spectral_abscissa")

@@ -15,6 +15,8 @@ import numpy as np
 
 from ..errors import ProblemError
 
+REGION_TOL = 1e-9   # 1/s: how far outside its region a computed pole may sit and still count as inside (roundoff)
+
 
 @dataclass(frozen=True)
 class Region:

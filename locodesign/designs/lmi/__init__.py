@@ -40,12 +40,12 @@ import numpy as np
 from ...design import Certificate, Design, SolverInfo
 from ...errors import ProblemError
 from ...model.plant import Plant
-from ...model.region import Region
+from ...model.region import REGION_TOL, Region
+from .._box_check import dense_box_check
 
 Q_FLOOR = 0.01       # Q >= Q_FLOOR I fixes the scale of the homogeneous LMIs (1 left Clarabel "inaccurate")
 EPS = 1e-6 * Q_FLOOR # strictness margin of "< 0" LMIs, on the same scale
 LMI_TOL = 1e-7       # largest eigenvalue a "<= 0" block may have in the numpy re-check
-N_RANDOM_CHECK = 2000
 POLISH_STEPS = 3     # Kleinman steps that may polish the CVXPY LQR gain (quadratic convergence)
 HINF_RELAX = 1.005   # H-infinity designs sit 0.5 % above the infimum gamma, as hinfsyn's suboptimal mode
 
@@ -287,18 +287,6 @@ def blocks_hold(block_max_eig: dict) -> bool:
 
 
 # -- certificates over the box ------------------------------------------------------------------
-def box_check(plant: Plant, K: np.ndarray, box, region: Region, n_random: int = N_RANDOM_CHECK, seed: int = 1):
-    """Worst region margin of ``A(mu, k) - B K`` at the vertices, a 21 x 21 grid and random points.
-
-    Returns ``(worst_margin, worst_point, n_points)``; margin <= 0 means every pole is in the region.
-    """
-    pts = np.vstack([box.vertices(), box.dense_points(21, n_random, seed)])
-    A = plant.A_at(pts[:, 0], pts[:, 1]) - (plant.B @ K)[None]
-    margins = region.margin(np.linalg.eigvals(A)).max(axis=1)
-    i = int(np.argmax(margins))
-    return float(margins[i]), (float(pts[i, 0]), float(pts[i, 1])), len(pts)
-
-
 def _certificate(result: LmiResult, plant: Plant, box, region: Region, robust: bool) -> tuple[Certificate, dict]:
     checks = {"max_strict_lmi_eig": max((v for k, v in result.block_max_eig.items()
                                          if k.split("@")[0] not in NON_STRICT), default=float("nan"))}
@@ -306,17 +294,18 @@ def _certificate(result: LmiResult, plant: Plant, box, region: Region, robust: b
     nominal_margin = float(region.margin(np.linalg.eigvals(plant.A - plant.B @ result.K)).max())
     checks["nominal_region_margin"] = nominal_margin
     details = {}
-    passed = blocks_hold(result.block_max_eig) and nominal_margin <= 1e-9
+    passed = blocks_hold(result.block_max_eig) and nominal_margin <= REGION_TOL
+    checked = None
     if box is not None:
-        worst, where, count = box_check(plant, result.K, box, region)
-        checks["box_worst_region_margin"] = worst
-        details["worst_case"] = {"region_margin": worst, "mu": where[0], "k": where[1], "points": count}
+        checked = dense_box_check(plant, result.K, box, lambda eig: region.margin(eig).max(axis=1))
+        checks["box_worst_region_margin"] = checked.worst
+        details["worst_case"] = checked.as_dict("region_margin")
         if robust:
-            passed = passed and worst <= 1e-9
+            passed = passed and checked.worst <= REGION_TOL
     notes = ("LMI blocks re-evaluated in numpy with the returned Q, W (largest eigenvalue: < 0 for strict "
              f"blocks, <= {LMI_TOL:g} for the H2 ones); "
-             f"closed-loop poles checked against the region ({region.describe()}) at the nominal plant"
-             + (", the box vertices, a 21x21 grid and 2000 random points" if box is not None else ""))
+             f"closed-loop poles checked against the region ({region.describe()}, margin <= {REGION_TOL:g}) at "
+             "the nominal plant" + (f" and at {checked.described}" if checked is not None else ""))
     return Certificate("lmi", bool(passed), checks, LMI_TOL, notes), details
 
 

@@ -1,0 +1,61 @@
+"""The one dense check of a design over the [uncertainty] box: closed-loop eigenvalues in numpy.
+
+Robust designs claim something for every (mu, k) of the box; their
+certificates check it independently of the solver on the same point set: the
+four vertices, a ``DENSE_SIDE x DENSE_SIDE`` grid and ``DENSE_RANDOM`` seeded
+random points.  The certificate's notes say which (:attr:`BoxCheck.described`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+DENSE_SIDE = 41
+DENSE_RANDOM = 2000
+DENSE_SEED = 1
+
+
+@dataclass(frozen=True)
+class BoxCheck:
+    """The worst score over the checked points, where it is, and what was checked."""
+
+    worst: float
+    mu: float
+    k: float
+    points: int
+    n_side: int
+    n_random: int
+    seed: int
+
+    @property
+    def described(self) -> str:
+        return (f"the 4 vertices, a {self.n_side}x{self.n_side} grid and {self.n_random} random points "
+                f"(seed {self.seed}) of the box")
+
+    def as_dict(self, name: str) -> dict:
+        """The worst case as the ``worst_case`` detail: ``{name: value, mu, k, points}``."""
+        return {name: self.worst, "mu": self.mu, "k": self.k, "points": self.points}
+
+
+def dense_box_check(plant, K: np.ndarray, box, score: Callable[[np.ndarray], np.ndarray],
+                    n_side: int = DENSE_SIDE, n_random: int = DENSE_RANDOM, seed: int = DENSE_SEED) -> BoxCheck:
+    """``score(eigenvalues) -> (points,)`` (larger is worse) of ``A(mu, k) - B K`` over the box.
+
+    Parameters
+    ----------
+    plant : Plant
+    K : ndarray
+        The gain, ``u = -K x``.
+    box : Box
+    score : callable
+        From the eigenvalues, shape (points, n), one number per point: e.g. the spectral
+        abscissa, or the worst region margin (:meth:`locodesign.model.region.Region.margin`).
+    """
+    pts = np.vstack([box.vertices(), box.dense_points(n_side, n_random, seed)])
+    eig = np.linalg.eigvals(plant.A_at(pts[:, 0], pts[:, 1]) - (plant.B @ K)[None])
+    values = np.asarray(score(eig), dtype=float)
+    i = int(np.argmax(values))
+    return BoxCheck(float(values[i]), float(pts[i, 0]), float(pts[i, 1]), len(pts), n_side, n_random, seed)
