@@ -81,7 +81,7 @@ class Certificate:
     notes: str = ""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Design:
     """One controller for one plant.
 

@@ -69,7 +69,7 @@ class FrequencyData:
     loop: np.ndarray | None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Evaluation:
     """Everything the report shows for one design."""
 
@@ -127,7 +127,8 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     """
     plant = plant or design.plant
     if design.status != "ok":
-        return Evaluation(design.name, design.method, design.status, design.K, None, design=design)
+        return Evaluation(name=design.name, method=design.method, status=design.status, K=design.K, modal=None,
+                          design=design)
     x0 = np.asarray(plant.B[:, 0] if x0 is None else x0, dtype=float)
     modal = design.modal_table(plant)
     status, message, task, timings = design.status, "", (), {}
@@ -150,8 +151,9 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     if detail:
         freq = _frequency_data(design, plant) if design.dt is None else None
         locus = root_locus(plant.A, plant.B[:, :1], plant.C)
-    return Evaluation(design.name, design.method, status, design.K, modal, responses, freq, locus, margins,
-                      metrics, design, message, tuple(task), timings)
+    return Evaluation(name=design.name, method=design.method, status=status, K=design.K, modal=modal,
+                      responses=responses, frequency=freq, root_locus=locus, margins=margins, metrics=metrics,
+                      design=design, message=message, task=tuple(task), timings=timings)
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:

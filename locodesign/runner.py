@@ -53,7 +53,7 @@ def safe_design(spec, problem: Problem) -> Design:
         raise ProblemError(e.message, key=f"design[{index}]" + (f".{e.key}" if e.key else ""),
                            file=problem.path) from None
     except Exception as e:  # noqa: BLE001 - a crash of one design is that design's status
-        return Design(spec.name, spec.method, problem.plant, "failed", None,
+        return Design(name=spec.name, method=spec.method, plant=problem.plant, status="failed",
                       message=f"{type(e).__name__}: {e}")
 
 
@@ -78,7 +78,7 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
             evaluations.append(_safe_evaluate(d, kwargs))
         evaluations = tuple(evaluations)
         return RunResult(problem, evaluate(ol, **dict(kwargs, box=None)), evaluations)
-    light = lambda d: Evaluation(d.name, d.method, d.status, d.K, d.modal_table(), design=d)
+    light = lambda d: Evaluation(name=d.name, method=d.method, status=d.status, K=d.K, modal=d.modal_table(), design=d)
     return RunResult(problem, light(ol), tuple(light(d) for d in designs))
 
 
@@ -95,4 +95,5 @@ def _safe_evaluate(design: Design, kwargs) -> Evaluation:
         if cert is not None:
             cert = replace(cert, passed=False, notes=f"{reason}. {cert.notes}".strip())
         failed = replace(design, status="failed", certificate=cert, message=reason)
-        return Evaluation(design.name, design.method, "failed", design.K, None, design=failed)
+        return Evaluation(name=design.name, method=design.method, status="failed", K=design.K, modal=None,
+                          design=failed)

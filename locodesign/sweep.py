@@ -20,7 +20,6 @@ import os
 import re
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -200,25 +199,41 @@ def one_blas_thread(fn):
     return wrapper
 
 
-@lru_cache(maxsize=8)
+_DESIGNS: dict = {}          # (problem token, name) -> design, in this process (a worker keeps its own)
+
+
+def problem_token(problem) -> str:
+    """A digest of the problem's content: the key under which a process keeps its designs."""
+    import hashlib
+    import pickle
+
+    return hashlib.sha256(pickle.dumps((problem.plant, problem.designs, problem.simulation, problem.box,
+                                        problem.sweep))).hexdigest()
+
+
 @one_blas_thread
-def _design_in_process(path: str, name: str):
-    from .problem import load_problem
+def _design_in_process(problem, name: str, token: str):
+    """The design ``name`` of ``problem``, built once per process (workers receive the problem itself,
+    never a path to read again)."""
     from .runner import safe_design
 
-    problem = load_problem(path)
-    spec = problem.design_spec(name)
-    return problem, spec, safe_design(spec, problem)
+    key = (token, name)
+    if key not in _DESIGNS:
+        if len(_DESIGNS) >= 16:
+            _DESIGNS.pop(next(iter(_DESIGNS)))
+        spec = problem.design_spec(name)
+        _DESIGNS[key] = (spec, safe_design(spec, problem))
+    return _DESIGNS[key]
 
 
 @one_blas_thread
-def evaluate_chunk(path: str, name: str, mus, ks, responses: bool = True) -> dict:
-    """Metrics of design ``name`` of the problem at ``path`` at the points (mus[i], ks[i]).
+def evaluate_chunk(problem, name: str, token: str, mus, ks, responses: bool = True) -> dict:
+    """Metrics of design ``name`` of ``problem`` at the points (mus[i], ks[i]).
 
     Returns ``{"metrics": {metric: array}, "failures": [(i, reason), ...]}``: a point
     whose evaluation fails is NaN in every metric and listed with its reason.
     """
-    problem, spec, design = _design_in_process(path, name)
+    spec, design = _design_in_process(problem, name, token)
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
     region = _region_of(spec)
     if design.status != "ok":
@@ -327,8 +342,6 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     """Sweep every design (or ``names``) over ``problem.sweep``; see the module doc."""
     if problem.sweep is None:
         raise ProblemError("the problem has no [sweep] section", key="sweep", file=problem.path)
-    if problem.path is None:
-        raise ProblemError("a sweep needs the problem file's path (workers load it)", key="sweep")
     specs = [problem.design_spec(n) for n in names] if names else list(problem.designs)
     check_size(problem, specs)
     if scheduler is not None:
@@ -340,7 +353,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         from .model.uncertainty import Box, Interval
 
         samples = Box(Interval(sw.mu.min, sw.mu.max), Interval(sw.k.min, sw.k.max)).sample(sw.samples, sw.seed)
-    path = str(os.path.abspath(problem.path))
+    token = problem_token(problem)
     M, Kk = np.meshgrid(mus, ks, indexing="ij")
     points = np.column_stack([M.ravel(), Kk.ravel()])
     if samples is not None:
@@ -349,7 +362,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
     jobs = []
     runner = _Runner(workers, scheduler)   # a scheduler that cannot be reached is refused before any design runs
     for spec in specs:
-        problem_, spec_, design = _design_in_process(path, spec.name)
+        _, design = _design_in_process(problem, spec.name, token)
         status[spec.name] = design.status
         # Linear designs are vectorised here whatever runs the chunks: one code path, so the
         # numbers do not depend on where the sweep ran.
@@ -364,10 +377,11 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         futures = []
         for name, kind, span in jobs:
             if kind == "vectorised":
-                futures.append((name, None, runner.local(_vectorised, path, name, mus, ks, samples, sw.responses)))
+                futures.append((name, None, runner.local(_vectorised, problem, name, token, mus, ks, samples,
+                                                                 sw.responses)))
             else:
                 a, b = span
-                futures.append((name, span, runner.submit(evaluate_chunk, path, name, points[a:b, 0],
+                futures.append((name, span, runner.submit(evaluate_chunk, problem, name, token, points[a:b, 0],
                                                           points[a:b, 1], sw.responses)))
         for done, (name, span, fut) in enumerate(futures, 1):
             value = runner.result(fut)
@@ -404,8 +418,8 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
 
 
 @one_blas_thread
-def _vectorised(path, name, mus, ks, samples, responses):
-    problem, spec, design = _design_in_process(path, name)
+def _vectorised(problem, name, token, mus, ks, samples, responses):
+    spec, design = _design_in_process(problem, name, token)
     K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
     region = _region_of(spec)
     grid = modal_metrics_grid(problem.plant, K, mus, ks, region)
@@ -416,7 +430,7 @@ def _vectorised(path, name, mus, ks, samples, responses):
         grid.update({m: v.reshape(len(mus), len(ks)) for m, v in resp.items()})
     samp = {}
     if samples is not None:
-        samp = evaluate_chunk(path, name, samples[:, 0], samples[:, 1], responses)["metrics"]
+        samp = evaluate_chunk(problem, name, token, samples[:, 0], samples[:, 1], responses)["metrics"]
     return grid, samp
 
 

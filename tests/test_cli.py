@@ -4,11 +4,14 @@ import json
 import subprocess
 import sys
 
+from pathlib import Path
+
 import pytest
 
-from conftest import PROBLEMS
 
 from locodesign.cli import main
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 GOOD_PLANT = "[plant]\nM1 = 50.0\nM2 = 25.0\nk = 5.0\nmu = 0.002\ng = 9.8\n"
 LQR = '[[design]]\nname = "lqr"\nmethod = "lqr"\nQ = [10.0, 1.0, 10.0, 1.0]\nR = 0.01\n'
@@ -291,7 +294,8 @@ def test_a_failed_evaluation_carries_no_passed_certificate():
         def task_start(self, x0):
             raise RuntimeError("run crashed")
 
-    d = Design("m", "mpc", Plant.paper(), "ok", [[1.0, 1.0, 1.0, 1.0]], certificate=Certificate("mpc", True),
+    d = Design(name="m", method="mpc", plant=Plant.paper(), status="ok", K=[[1.0, 1.0, 1.0, 1.0]],
+               certificate=Certificate("mpc", True),
                controller=Broken(), dt=0.1)
     ev = _safe_evaluate(d, {})
     assert ev.status == "failed" and not ev.design.certificate.passed

@@ -1,6 +1,8 @@
 """place, robust-place and LQR three ways (issue 3)."""
 
 import numpy as np
+from pathlib import Path
+
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
@@ -11,7 +13,8 @@ from locodesign.designs.lqr import lqr
 from locodesign.designs.pole import place
 from locodesign.designs.robust_place import closed_loop_poly_map
 from locodesign.problem import LqrSpec, PlaceSpec
-from conftest import PROBLEMS
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 Q_PAPER, R_PAPER = [10.0, 1.0, 10.0, 1.0], 0.01
 
@@ -128,7 +131,7 @@ def test_robust_place_worst_case_confirmed_by_an_independent_sample(robust_desig
     M, Kk = np.meshgrid(mus, ks, indexing="ij")
     eig = np.linalg.eigvals(problem.plant.A_at(M.ravel(), Kk.ravel()) - (problem.plant.B @ d.K)[None])
     worst = eig.real.max()
-    assert worst == pytest.approx(d.details["worst_case"]["spectral_abscissa"], abs=1e-6)
+    assert worst == pytest.approx(d.details["worst_case"]["value"], abs=1e-6)
     assert worst <= d.details["optimised_worst_spectral_abscissa"] + 1e-6
     assert np.linalg.norm(d.K) <= 200.0 * (1 + 1e-6)
 

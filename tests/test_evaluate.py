@@ -17,7 +17,7 @@ from locodesign.analysis.simulate import final_value, settling_time
 def lqr_design():
     p = Plant.paper()
     K, _ = riccati_gain(p.A, p.B, np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.01]]))
-    return Design("lqr", "lqr", p, "ok", K)
+    return Design(name="lqr", method="lqr", plant=p, status="ok", K=K)
 
 
 def dense_impulse(A, b, T):
@@ -57,7 +57,7 @@ def test_control_energy_equals_the_gramian_closed_form(lqr_design):
 def test_output_feedback_peak_force_is_gain_over_M1():
     # The impulse sets v1(0+) = 1/M1, so F(0+) = -g/M1 is the peak (the response only decays).
     p = Plant.paper()
-    d = Design("pg", "output-feedback", p, "ok", 30.5 * p.C)
+    d = Design(name="pg", method="output-feedback", plant=p, status="ok", K=30.5 * p.C)
     assert evaluate(d).metrics["peak_force"] == pytest.approx(30.5 / 50.0, rel=1e-12)
 
 
@@ -66,7 +66,7 @@ def test_rigid_body_final_value_is_momentum_over_total_mass():
     p = Plant((50.0, 25.0), (5.0,), 0.0, 9.8)
     v_final = final_value(np.asarray(p.A), p.B[:, 0], p.C, rigid_tolerance(p.A))
     assert v_final[0] == pytest.approx(1 / 75.0, rel=1e-12)
-    ev = evaluate(Design("ol", "open-loop", p, "ok", None))
+    ev = evaluate(Design(name="ol", method="open-loop", plant=p, status="ok", K=None))
     assert ev.modal.rigid_body_modes == 2
     # No external force after the impulse: momentum M1 v1 + M2 v2 stays 1 N s exactly.
     x = ev.responses["impulse"].x
@@ -74,7 +74,7 @@ def test_rigid_body_final_value_is_momentum_over_total_mass():
 
 
 def test_open_loop_paper_settles_on_its_slowest_mode():
-    ev = evaluate(Design("ol", "open-loop", Plant.paper(), "ok", None))
+    ev = evaluate(Design(name="ol", method="open-loop", plant=Plant.paper(), status="ok", K=None))
     assert ev.metrics["spectral_abscissa"] == pytest.approx(-0.0098, rel=1e-9)
     assert ev.metrics["rigid_body_modes"] == 1
     assert 300 < ev.metrics["settling_time_deflection"] < 400  # 2 % of a 0.0098 1/s decay: ~ln(50)/0.0098
@@ -82,7 +82,7 @@ def test_open_loop_paper_settles_on_its_slowest_mode():
 
 def test_unstable_design_never_settles():
     p = Plant.paper()
-    ev = evaluate(Design("bad", "place", p, "ok", np.array([[0.0, -5.0, 0.0, 0.0]])))
+    ev = evaluate(Design(name="bad", method="place", plant=p, status="ok", K=np.array([[0.0, -5.0, 0.0, 0.0]])))
     assert ev.metrics["spectral_abscissa"] > 0 and ev.metrics["settling_time_v1"] == np.inf
 
 

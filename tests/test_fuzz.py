@@ -1,3 +1,4 @@
+from pathlib import Path
 """Hostile input (issue 10): mutated problem files through the command line, in-process.
 
 Hypothesis mutates problems/paper.toml (cheap designs only): it deletes keys,
@@ -22,10 +23,11 @@ import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from conftest import PROBLEMS
 
 from locodesign.cli import main
 from locodesign.limits import MAX_ERROR_CHARS
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 BASE = tomllib.loads((PROBLEMS / "paper.toml").read_text())
 BASE["design"].append({"name": "place", "method": "place",

@@ -1,6 +1,8 @@
 """LMI designs over the box (issue 4): regions, H2, H-infinity, infeasibility."""
 
 import numpy as np
+from pathlib import Path
+
 import pytest
 
 import locodesign as ld
@@ -9,7 +11,8 @@ from locodesign.designs.lmi import closed_loop_hinf_norm, disturbance_matrix, lm
 from locodesign.analysis.riccati import riccati_gain
 from locodesign.problem import H2Spec, HinfSpec, LmiRegionSpec
 from locodesign.model.region import Region
-from conftest import PROBLEMS
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 BOX = Box.from_bounds((0.001, 0.01), (2.5, 10.0))
 
@@ -47,7 +50,7 @@ def test_nominal_region_design_leaves_the_box(robust_box):
     d = designs["region-nominal"]
     region = Region.from_spec(problem.design_spec("region-nominal"))
     # The dense check reports it (measured 0.121 1/s), and an independent scan of the box agrees.
-    assert d.details["worst_case"]["region_margin"] > 0.05
+    assert d.details["worst_case"]["metric"] == "region_margin" and d.details["worst_case"]["value"] > 0.05
     assert poles_in_region(problem.plant, d.K, problem.box, region) > 0.05
 
 
@@ -75,7 +78,7 @@ def test_h2_lmi_without_region_equals_lqr_from_riccati():
     K, _ = riccati_gain(p.A, p.B, np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.01]]))
     assert d.status == "ok"
     assert np.abs(d.K - K).max() / np.abs(K).max() < 1e-5
-    assert d.details["h2_cost"] <= d.details["bound"] * (1 + 1e-6)
+    assert d.details["h2_cost"] <= d.details["h2_bound"] * (1 + 1e-6)
 
 
 def _grid_hinf_norm(plant, K, B1, Q, R):
@@ -131,7 +134,7 @@ def test_direct_clarabel_assembly_equals_cvxpy(robust):
         results[modeler] = lmi_region(problem.plant, spec, problem.box)
     a, b = results["direct"], results["cvxpy"]
     assert a.status == b.status == "ok" and a.certificate.passed and b.certificate.passed
-    assert a.details["bound"] == pytest.approx(b.details["bound"], rel=1e-6)
+    assert a.details["gain_bound"] == pytest.approx(b.details["gain_bound"], rel=1e-6)
     assert np.allclose(a.K, b.K, rtol=1e-4)
 
 

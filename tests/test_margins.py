@@ -17,16 +17,19 @@ compared.
 """
 
 import numpy as np
+from pathlib import Path
+
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import PROBLEMS
 
 import locodesign as ld
-from locodesign.designs.lqr import riccati_gain
-from locodesign.frequency import _Loop, default_omega, frequency_response, loop_margins
+from locodesign.analysis.riccati import riccati_gain
+from locodesign.analysis.frequency import _Loop, default_omega, frequency_response, loop_margins
 from locodesign.problem import LqrSpec, PlaceSpec
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 control = pytest.importorskip("control")
 

@@ -4,10 +4,13 @@ import re
 import shutil
 import subprocess
 
+from pathlib import Path
+
 import pytest
 
 from locodesign.cli import main
-from conftest import PROBLEMS
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -3,13 +3,16 @@
 import json
 
 import numpy as np
+from pathlib import Path
+
 import pytest
 
 import locodesign as ld
 from locodesign.cli import main
 from locodesign.analysis.spectrum import CharPolyGrid, quartic_roots
 from locodesign.sweep import modal_metrics_grid, response_metrics_points, run_sweep
-from conftest import PROBLEMS
+
+PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
 
 

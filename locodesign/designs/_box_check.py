@@ -35,9 +35,10 @@ class BoxCheck:
         return (f"the 4 vertices, a {self.n_side}x{self.n_side} grid and {self.n_random} random points "
                 f"(seed {self.seed}) of the box")
 
-    def as_dict(self, name: str) -> dict:
-        """The worst case as the ``worst_case`` detail: ``{name: value, mu, k, points}``."""
-        return {name: self.worst, "mu": self.mu, "k": self.k, "points": self.points}
+    def as_dict(self, metric: str) -> dict:
+        """The worst case as the ``worst_case`` detail of every robust design:
+        ``{metric, value, mu, k, points}`` (docs/metrics.md)."""
+        return {"metric": metric, "value": self.worst, "mu": self.mu, "k": self.k, "points": self.points}
 
 
 def dense_box_check(plant, K: np.ndarray, box, score: Callable[[np.ndarray], np.ndarray],

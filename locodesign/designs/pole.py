@@ -27,7 +27,7 @@ from .weights import parse_poles
 
 def open_loop(plant: Plant, spec=None, box=None) -> Design:
     """No control: ``K = None``; the certificate is the plant's own eigenvalues."""
-    return Design(getattr(spec, "name", "open-loop"), "open-loop", plant, "ok", None,
+    return Design(name=getattr(spec, "name", "open-loop"), method="open-loop", plant=plant,
                   certificate=_eigen_certificate(plant.A))
 
 
@@ -103,7 +103,8 @@ def output_feedback(plant: Plant, spec, box=None) -> Design:
         cert = Certificate("eigenvalues", cert.passed and checks["damping_shortfall"] <= 1e-9, checks, 1e-9,
                            "closed-loop eigenvalues in numpy; no gain in [0.5 g, 1.5 g] (2001 points) is "
                            "better damped than g by more than the tolerance")
-    return Design(spec.name, spec.method, plant, "ok", K, solver, cert, details=details)
+    return Design(name=spec.name, method=spec.method, plant=plant, K=K, solver=solver, certificate=cert,
+                  details=details)
 
 
 def place(plant: Plant, spec, box=None) -> Design:
@@ -130,4 +131,5 @@ def place(plant: Plant, spec, box=None) -> Design:
                        "numpy eigvals of A - BK matched to the requested poles")
     solver = SolverInfo("scipy.signal.place_poles (YT)", "converged" if result.rtol <= 1e-10 or plant.n_inputs == 1
                         else f"rtol {result.rtol:.2g}", int(result.nb_iter), elapsed)
-    return Design(spec.name, spec.method, plant, "ok", K, solver, cert, details=details)
+    return Design(name=spec.name, method=spec.method, plant=plant, K=K, solver=solver, certificate=cert,
+                  details=details)

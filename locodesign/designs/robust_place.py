@@ -40,7 +40,7 @@ import numpy as np
 from ..design import Certificate, Design, SolverInfo
 from ..errors import ProblemError
 from ..model.plant import Plant
-from ..analysis.spectrum import relative_pole_error
+from ..analysis.spectrum import match_poles, relative_pole_error
 from ..model.region import Region
 from ._box_check import dense_box_check
 
@@ -204,7 +204,7 @@ def robust_place(plant: Plant, spec, box=None) -> Design:
     info = SolverInfo("CasADi + IPOPT", words, iterations, solve_time, build)
     if best is None:
         status = "infeasible" if any("Infeasible" in s for s in statuses) else "failed"
-        return Design(spec.name, spec.method, plant, status, None, info,
+        return Design(name=spec.name, method=spec.method, plant=plant, status=status, solver=info,
                       message=f"IPOPT from {spec.starts} starts: {words}", details={"region": region.describe()})
     xs = best[1]
     Kv = np.array(gain_fn(xs)).reshape(1, n)
@@ -212,12 +212,15 @@ def robust_place(plant: Plant, spec, box=None) -> Design:
                             for i in range(n_pairs)])
     optimised_worst = -float(xs[-1])
     cert, worst = _verify(plant, Kv, box, region, poles, optimised_worst, spec.max_gain)
-    details = {"poles": poles, "region": region.describe(), "optimised_worst_spectral_abscissa": optimised_worst,
+    details = {"requested_poles": poles,
+               "achieved_poles": match_poles(poles, np.linalg.eigvals(plant.A - plant.B @ Kv)),
+               "region": region.describe(), "optimised_worst_spectral_abscissa": optimised_worst,
                "worst_case": worst, "gain_norm": float(np.linalg.norm(Kv)), "max_gain": spec.max_gain,
                "starts": spec.starts}
     status = "ok" if cert.passed else "failed"
     message = "" if cert.passed else "the dense check of the box found a worse case than the optimiser"
-    return Design(spec.name, spec.method, plant, status, Kv, info, cert, message, details)
+    return Design(name=spec.name, method=spec.method, plant=plant, status=status, K=Kv, solver=info,
+                  certificate=cert, message=message, details=details)
 
 
 def _starts(plant, region, n_pairs, count, seed):

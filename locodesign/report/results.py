@@ -69,9 +69,10 @@ def timings_dict(evaluations) -> dict:
     return jsonable(out)
 
 
-_DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative_pole_error", "eigenvector_condition",
-                "worst_case", "bound", "h2_cost", "hinf_bound", "hinf_norm", "poles", "lmi", "region",
-                "unconstrained_gain_check", "max_violation", "scenarios", "infeasibility")
+# The details every method reports in the same words (docs/metrics.md, "Details").
+DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative_pole_error", "eigenvector_condition",
+               "worst_case", "gain_bound", "h2_cost", "h2_bound", "hinf_bound", "hinf_norm", "region",
+               "unconstrained_gain_check", "scenarios", "infeasibility", "F_min", "F_max", "offset_free")
 
 
 def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
@@ -91,7 +92,7 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
     if with_metrics:
         out["metrics"] = dict(ev.metrics)
     if design is not None:
-        details = {k: v for k, v in design.details.items() if k in _DETAIL_KEYS}
+        details = {k: v for k, v in design.details.items() if k in DETAIL_KEYS}
         if details:
             out["details"] = details
     return jsonable(out)

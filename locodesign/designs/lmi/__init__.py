@@ -333,16 +333,19 @@ def disturbance_matrix(plant: Plant, where: str) -> np.ndarray:
 
 def _to_design(spec, plant, box, result: LmiResult, region: Region, robust: bool, extra=None) -> Design:
     if result.status != "ok":
-        return Design(spec.name, spec.method, plant, result.status, None, result.solver, None,
-                      result.message, details=dict(extra or {}, region=region.describe()))
+        return Design(name=spec.name, method=spec.method, plant=plant, status=result.status, solver=result.solver,
+                      message=result.message, details=dict(extra or {}, region=region.describe()))
     cert, details = _certificate(result, plant, box, region, robust)
-    details.update(extra or {}, region=region.describe(), bound=result.cost)
+    details.update(extra or {}, region=region.describe())
+    if spec.method == "lmi-region" and result.cost is not None:
+        details["gain_bound"] = result.cost
     status = "ok"
     message = ""
     if not cert.passed:
         status = "failed"
         message = f"solver said {result.solver.status!r} but the numpy re-check failed"
-    return Design(spec.name, spec.method, plant, status, result.K, result.solver, cert, message, details)
+    return Design(name=spec.name, method=spec.method, plant=plant, status=status, K=result.K, solver=result.solver,
+                  certificate=cert, message=message, details=details)
 
 
 def lmi_region(plant: Plant, spec, box=None) -> Design:
@@ -380,8 +383,7 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     details = dict(design.details, infeasibility=value)
     message = design.message + (f"; smallest achievable largest LMI eigenvalue {value:.3g} (> 0: infeasible)"
                                 if value is not None else "")
-    return Design(design.name, design.method, design.plant, design.status, None, design.solver, None, message,
-                  details)
+    return replace(design, K=None, certificate=None, message=message, details=details)
 
 
 def _performance_problem(plant, spec, box, objective):
@@ -411,10 +413,10 @@ def h2(plant: Plant, spec, box=None) -> Design:
     cert = design.certificate
     checks = dict(cert.checks, h2_squared_numpy=h2_cost, h2_bound=result.cost)
     passed = cert.passed and h2_cost <= result.cost * (1 + 1e-6) + 1e-12
-    cert = Certificate(cert.kind, passed, checks, cert.tolerance,
-                       cert.notes + "; the nominal H2 norm^2 from a numpy Lyapunov solve is <= the LMI bound")
-    return Design(design.name, design.method, plant, "ok" if passed else "failed", design.K, design.solver, cert,
-                  design.message, dict(design.details, h2_cost=h2_cost))
+    cert = replace(cert, passed=bool(passed), checks=checks,
+                   notes=cert.notes + "; the nominal H2 norm^2 from a numpy Lyapunov solve is <= the LMI bound")
+    return replace(design, status="ok" if passed else "failed", certificate=cert,
+                   details=dict(design.details, h2_cost=h2_cost, h2_bound=result.cost))
 
 
 def hinf(plant: Plant, spec, box=None) -> Design:
@@ -433,11 +435,10 @@ def hinf(plant: Plant, spec, box=None) -> Design:
     cert = design.certificate
     checks = dict(cert.checks, hinf_norm_grid=norm, hinf_bound=result.cost)
     passed = cert.passed and norm <= result.cost * (1 + 1e-6)
-    cert = Certificate(cert.kind, passed, checks, cert.tolerance,
-                       cert.notes + "; the nominal H-infinity norm on a refined frequency grid is <= the bound")
-    return Design(design.name, design.method, plant, "ok" if passed else "failed", design.K, design.solver, cert,
-                  design.message, dict(design.details, hinf_bound=result.cost, hinf_norm=norm,
-                                       hinf_infimum=infimum.cost))
+    cert = replace(cert, passed=bool(passed), checks=checks,
+                   notes=cert.notes + "; the nominal H-infinity norm on a refined frequency grid is <= the bound")
+    return replace(design, status="ok" if passed else "failed", certificate=cert,
+                   details=dict(design.details, hinf_bound=result.cost, hinf_norm=norm, hinf_infimum=infimum.cost))
 
 
 # -- independent norms ---------------------------------------------------------------------------

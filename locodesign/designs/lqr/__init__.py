@@ -40,14 +40,17 @@ def lqr(plant: Plant, spec, box=None) -> Design:
     try:
         K, solver, details = solve(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as e:
-        return Design(spec.name, spec.method, plant, "failed", None, SolverInfo(spec.solver, "error"),
+        return Design(name=spec.name, method=spec.method, plant=plant, status="failed",
+                      solver=SolverInfo(spec.solver, "error"),
                       message=f"{type(e).__name__}: {e} (is every mode of (A, B) detectable through Q?)")
     if K is None:
-        return Design(spec.name, spec.method, plant, "failed", None, solver, message=details.get("message", ""))
+        return Design(name=spec.name, method=spec.method, plant=plant, status="failed", solver=solver,
+                      message=details.get("message", ""))
     cert = riccati_certificate(A, B, Q, R, K)
     status = "ok" if cert.passed else "failed"
     message = "" if cert.passed else "the returned gain fails the numpy Riccati re-check"
-    return Design(spec.name, spec.method, plant, status, K, solver, cert, message,
+    return Design(name=spec.name, method=spec.method, plant=plant, status=status, K=K, solver=solver, certificate=cert,
+                  message=message,
                   details=dict(details, Q=Q, R=R))
 
 
