@@ -205,10 +205,11 @@ _DESIGNS: dict = {}          # (problem token, name) -> design, in this process 
 def problem_token(problem) -> str:
     """A digest of the problem's content: the key under which a process keeps its designs."""
     import hashlib
-    import pickle
 
-    return hashlib.sha256(pickle.dumps((problem.plant, problem.designs, problem.simulation, problem.box,
-                                        problem.sweep))).hexdigest()
+    designs = [(type(d).__module__, type(d).__qualname__, d.model_dump_json()) for d in problem.designs]
+    text = repr((problem.plant, designs, problem.simulation.model_dump_json(), problem.box,
+                 None if problem.sweep is None else problem.sweep.model_dump_json()))
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 @one_blas_thread

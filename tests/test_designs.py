@@ -8,7 +8,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 
 import locodesign as ld
 from locodesign import Plant
-from locodesign.analysis.riccati import riccati_certificate
+from locodesign.designs._riccati_check import riccati_certificate
 from locodesign.designs.lqr import lqr
 from locodesign.designs.pole import place
 from locodesign.designs.robust_place import closed_loop_poly_map

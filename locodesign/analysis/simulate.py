@@ -21,9 +21,7 @@ def propagate(Phi: np.ndarray, x0: np.ndarray, n_samples: int) -> np.ndarray:
     ``x0`` may also be ``(n, m)`` (m initial states at once); the result is then
     ``(n_samples, n, m)``.
     """
-    X = np.asarray(x0, dtype=float)
-    single = X.ndim == 1
-    X = X[None, ...] if single else X[None, ...]
+    X = np.asarray(x0, dtype=float)[None, ...]
     P = Phi
     while X.shape[0] < n_samples:
         X = np.concatenate([X, np.einsum("ij,tj...->ti...", P, X)], axis=0)
@@ -92,26 +90,6 @@ def settling_time(t: np.ndarray, y: np.ndarray, y_final: float, band: float = 0.
     e0, e1 = err[last], err[last + 1]
     frac = (e0 - limit) / (e0 - e1) if e0 != e1 else 0.0
     return float(t[last] + frac * (t[last + 1] - t[last]))
-
-
-def peak_abs(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray) -> float:
-    """``max_t |c' x(t)|`` for ``x' = A x`` sampled as ``X`` on ``t``, refined between samples.
-
-    The sampled maximum is off by O((h w)^2); the exact response between
-    samples is ``expm(A s) x_k``, so a bounded scalar search around the best
-    sample gives the true continuous peak.
-    """
-    from scipy.optimize import minimize_scalar
-
-    y = np.abs(X @ c)
-    i = int(np.argmax(y))
-    lo, hi = max(i - 1, 0), min(i + 1, len(t) - 1)
-    if hi == lo:
-        return float(y[i])
-    x_lo = X[lo]
-    res = minimize_scalar(lambda s: -abs(c @ expm(A * s) @ x_lo), bounds=(0.0, t[hi] - t[lo]), method="bounded",
-                          options={"xatol": 1e-12 * max(1.0, t[hi] - t[lo])})
-    return float(max(y[i], -res.fun))
 
 
 def envelope_settling_time(A: np.ndarray, x0: np.ndarray, c: np.ndarray, y_final: float, band: float,

@@ -95,13 +95,6 @@ def quartic_roots(c: np.ndarray, polish: int = 1) -> np.ndarray:
     return roots
 
 
-def closed_loop_eigenvalues(Acl: np.ndarray) -> np.ndarray:
-    """Eigenvalues of a stack of closed-loop matrices (..., n, n)."""
-    if Acl.shape[-1] == 4:
-        return quartic_roots(char_poly4(Acl))
-    return np.linalg.eigvals(Acl)
-
-
 class CharPolyGrid:
     """The characteristic polynomial of ``A(mu, k) - BK`` as an exact polynomial in (mu, k).
 

@@ -50,6 +50,7 @@ def _workers(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every command (its errors are bad input: one line, exit 2)."""
     parser = _Parser(prog="locodesign", description="Design and compare controllers for a locomotive and its train.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -120,6 +121,7 @@ def _console():
 
 
 def cmd_eig(args) -> int:
+    """``locodesign eig``: the modal tables (or their JSON) of every design; the exit status."""
     from ..report.results import dumps, results_dict
     from ..runner import run_problem
 
@@ -135,6 +137,7 @@ def cmd_eig(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    """``locodesign compare``: design, evaluate, write the report into ``--out``; the exit status."""
     from ..report.terminal import print_comparison
     from ..report.text import console_text
     from ..runner import run_problem
@@ -167,12 +170,14 @@ def cmd_compare(args) -> int:
 
 
 def cmd_mpc(args) -> int:
+    """``locodesign mpc``: one MPC design in closed loop (:mod:`.mpc`); the exit status."""
     from .mpc import run_mpc_command
 
     return run_mpc_command(args, _load(args.problem), _console())
 
 
 def cmd_sweep(args) -> int:
+    """``locodesign sweep``: the robustness sweep (:mod:`.sweep`); the exit status."""
     from .output import check_out
     from .sweep import run_sweep_command
 

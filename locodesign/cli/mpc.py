@@ -12,6 +12,7 @@ from ..report.text import console_text
 
 
 def run_mpc_command(args, problem, console) -> int:
+    """Run the chosen MPC design in closed loop, print its summary, write ``--json``; the exit status."""
     from rich.table import Table
 
     from .progress import Progress

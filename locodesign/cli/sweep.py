@@ -20,6 +20,7 @@ LABELS = {"spectral_abscissa": "max Re s (1/s), rigid modes excluded", "min_damp
 
 
 def sweep_dict(result, problem) -> dict:
+    """sweep.json: per design and metric an array ``[i_mu][i_k]``, the worst case, failures (docs/usage.md)."""
     out = {"mu": result.mu, "k": result.k, "designs": {}}
     for name, metrics in result.designs.items():
         out["designs"][name] = dict(metrics, status=result.status.get(name), worst=result.worst(name),
@@ -36,6 +37,7 @@ def sweep_dict(result, problem) -> dict:
 
 
 def write_sweep(result, problem, out) -> list[str]:
+    """Write sweep.json, sweep.npz and the heatmaps into ``out``; the names of the files written."""
     from ..report.figures import heatmap_figure
 
     (out / "sweep.json").write_text(json.dumps(sweep_dict(result, problem), allow_nan=False) + "\n")
@@ -83,6 +85,7 @@ def file_stems(names: list[str]) -> dict[str, str]:
 
 
 def run_sweep_command(args, problem, console) -> int:
+    """Check, sweep with progress, publish into ``--out``, print the worst cases; the exit status."""
     from rich.table import Table
 
     from .progress import Progress

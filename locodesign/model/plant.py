@@ -19,9 +19,6 @@ import numpy as np
 
 from ..errors import ProblemError
 
-OUTPUTS = ("v1", "coupler_deflection")
-
-
 def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float)
     a.setflags(write=False)

@@ -31,8 +31,6 @@ class Interval:
     def center(self) -> float:
         return 0.5 * (self.low + self.high)
 
-    def contains(self, value: float) -> bool:
-        return self.low <= value <= self.high
 
 
 @dataclass(frozen=True)
@@ -41,11 +39,8 @@ class Box:
 
     Examples
     --------
-    >>> Box(Interval(0.001, 0.01), Interval(2.5, 10.0)).vertices()
-    array([[ 0.001,  2.5  ],
-           [ 0.001, 10.   ],
-           [ 0.01 ,  2.5  ],
-           [ 0.01 , 10.   ]])
+    >>> Box(Interval(0.001, 0.01), Interval(2.5, 10.0)).vertices().tolist()
+    [[0.001, 2.5], [0.001, 10.0], [0.01, 2.5], [0.01, 10.0]]
     """
 
     mu: Interval
@@ -75,7 +70,3 @@ class Box:
         if n_random:
             pts = np.vstack([pts, self.sample(n_random, seed)])
         return pts
-
-    def scenarios(self, nominal: tuple[float, float]) -> np.ndarray:
-        """Nominal point first, then the vertices (the multi-stage MPC scenarios)."""
-        return np.vstack([np.asarray(nominal, dtype=float)[None, :], self.vertices()])

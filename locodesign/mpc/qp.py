@@ -236,6 +236,7 @@ def _prediction(Ad, Bd, N):
 
 
 def terminal_weight(Ad, Bd, Q, R) -> np.ndarray:
+    """P of the discrete Riccati equation (symmetrised): the terminal cost that makes MPC the infinite-horizon LQR."""
     P = solve_discrete_are(Ad, Bd, Q, R)
     return 0.5 * (P + P.T)
 

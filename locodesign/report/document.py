@@ -18,6 +18,7 @@ from .text import markdown_text
 
 
 def plant_rows(plant: Plant) -> list[list[str]]:
+    """The plant table of the report: masses, stiffness, friction, gravity, powered units."""
     rows = [["masses (kg)", ", ".join(f"{m:g}" for m in plant.masses)],
             ["coupler stiffness k (N/m)", ", ".join(f"{k:g}" for k in plant.stiffness)],
             ["mu", f"{plant.mu:g}"], ["g (m/s^2)", f"{plant.g:g}"],
@@ -28,6 +29,7 @@ def plant_rows(plant: Plant) -> list[list[str]]:
 
 
 def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
+    """The comparison table: a header and one row per metric, one column per design."""
     names = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in evaluations)]
     header = ["metric"] + [markdown_text(ev.name) for ev in evaluations]
     rows = []
@@ -39,6 +41,7 @@ def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
 
 
 def certificate_text(design) -> str:
+    """A design's certificate in one line: PASSED or FAILED, the checks and what was checked."""
     cert = design.certificate if design else None
     if cert is None:
         return "no certificate"

@@ -39,10 +39,12 @@ def jsonable(value: Any) -> Any:
 
 
 def eigen_rows(table: ModalTable | None) -> list[dict] | None:
+    """The modal table as JSON rows (``real, imag, damping, frequency, kind``), or None."""
     return None if table is None else table.rows()
 
 
 def certificate_dict(cert) -> dict | None:
+    """A certificate as JSON: kind, passed, checks, tolerance, notes."""
     if cert is None:
         return None
     return {"kind": cert.kind, "passed": cert.passed, "checks": dict(cert.checks), "tolerance": cert.tolerance,
@@ -76,6 +78,7 @@ DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative
 
 
 def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
+    """One design of results.json (the contract in DESIGN.md)."""
     design = ev.design
     out = {
         "name": ev.name,
@@ -100,6 +103,7 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
 
 def results_dict(open_loop: Evaluation, evaluations: list[Evaluation], with_metrics: bool = True,
                  extra: dict | None = None) -> dict:
+    """results.json: the open loop's modal table and every design (the contract in DESIGN.md)."""
     out = {"open_loop": {"eigen": eigen_rows(open_loop.modal)},
            "designs": [design_dict(ev, with_metrics) for ev in evaluations]}
     if extra:
@@ -108,4 +112,5 @@ def results_dict(open_loop: Evaluation, evaluations: list[Evaluation], with_metr
 
 
 def dumps(obj) -> str:
+    """Strict JSON text of ``obj`` (non-finite numbers as null)."""
     return json.dumps(jsonable(obj), indent=2, allow_nan=False)

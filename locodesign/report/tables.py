@@ -64,25 +64,22 @@ MODAL_HEADER = ["Eigenvalue", "Damping", "Frequency (rad/s)", "Mode"]
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:
+    """A Markdown table; a literal ``|`` in a cell is escaped so it cannot split the cell."""
     cell = lambda c: str(c).replace("|", "\\|")   # a literal | (as in |s| <= 2) must not split the cell
     lines = ["| " + " | ".join(map(cell, header)) + " |", "|" + "|".join("---" for _ in header) + "|"]
     lines += ["| " + " | ".join(map(cell, r)) + " |" for r in rows]
     return "\n".join(lines)
 
 
-def plain_table(header: list[str], rows: list[list[str]]) -> str:
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(header)]
-    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
-    return "\n".join([line(header), line(["-" * w for w in widths])] + [line(r) for r in rows])
-
-
 def metric_value(name: str, value: float | None) -> str:
+    """A metric as the tables print it (counts as integers, the rest in 4 significant digits)."""
     if name in ("rigid_body_modes", "recovered_steps", "fallback_steps", "task_met"):
         return "-" if value is None else str(int(value))
     return fmt(value, 4)
 
 
 def gain_text(K) -> str:
+    """A gain matrix as ``[row]; [row]`` with 6 significant digits."""
     if K is None:
         return "-"
     K = np.atleast_2d(K)

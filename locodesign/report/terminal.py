@@ -23,6 +23,7 @@ def _modal(title: str, table, digits: int = 3) -> Table:
 
 
 def print_modal_tables(console, result, digits: int = 3) -> None:
+    """Print the open loop's and every design's modal table, status, gain and certificate."""
     console.print(_modal("open loop", result.open_loop.modal, digits))
     for ev in result.evaluations:
         title = f"{console_text(ev.name)} ({ev.method})"

@@ -12,6 +12,7 @@ from .text import markdown_text
 
 
 def robustness_section(rows, problem) -> list[str]:
+    """The report's ranking of the designs over the [sweep] grid (Markdown lines)."""
     if not rows:
         return []
     sw = problem.sweep
@@ -31,7 +32,7 @@ def _number(value) -> str:
     return "-" if value is None or value != value else f"{value:.4e}"
 
 
-def write_compare(result, out: Path, extra_sections=(), extra_results=None, robustness=()) -> list[str]:
+def write_compare(result, out: Path, robustness=()) -> list[str]:
     """Write results.json, report.md, report.html, timings.json and the figures into ``out``.
 
     Every design is reported with its status and reason, also when none is
@@ -44,9 +45,8 @@ def write_compare(result, out: Path, extra_sections=(), extra_results=None, robu
         The names of the files written.
     """
     evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.status == "ok"]
-    extra_sections = list(robustness_section(list(robustness), result.problem)) + list(extra_sections)
-    if robustness:
-        extra_results = dict(extra_results or {}, robustness=list(robustness))
+    extra_sections = list(robustness_section(list(robustness), result.problem))
+    extra_results = {"robustness": list(robustness)} if robustness else None
     drawn = {
         "Impulse responses (paper Figs. 2, 5 and 7)": figures.response_figure(
             evaluations, "impulse", out / "impulse.png", "Impulse response: unit force impulse on the engine"),

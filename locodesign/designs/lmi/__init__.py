@@ -92,6 +92,7 @@ def h2_blocks(A, B, Q, W, Z, B1, C1, D12, bmat) -> dict:
 
 
 def hinf_blocks(A, B, Q, W, gamma, B1, C1, D12, bmat, eye) -> dict:
+    """The bounded-real LMI ``name -> block`` (must be negative definite): ``||T_zw||_inf < gamma``."""
     M = A @ Q - B @ W
     CQ = C1 @ Q - D12 @ W
     nw, nz = B1.shape[1], C1.shape[0]
@@ -488,7 +489,8 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     the unpolished residual are reported, and ``lqr`` keeps the answer only if
     it passes the check.
     """
-    from ...analysis.riccati import lyapunov, riccati_certificate
+    from ...analysis.riccati import lyapunov
+    from .._riccati_check import riccati_certificate
 
     problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
     for tol in (1e-10, 1e-12):

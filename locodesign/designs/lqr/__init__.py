@@ -26,7 +26,8 @@ import time
 
 import numpy as np
 
-from ...analysis.riccati import RICCATI_SOLVER, riccati_certificate, riccati_gain
+from ...analysis.riccati import RICCATI_SOLVER, riccati_gain
+from .._riccati_check import riccati_certificate
 from ...design import Design, SolverInfo
 from ...model.plant import Plant
 from ..weights import lqr_weights
