@@ -63,3 +63,19 @@ def clip(text, n: int) -> str:
 
 class DesignError(LocodesignError):
     """A design cannot be run (not merely infeasible): e.g. a missing box."""
+
+
+def numerical_errors() -> tuple[type[BaseException], ...]:
+    """What a solver or a numerical routine raises when a design or a run cannot be computed:
+    :class:`DesignError`, ``ValueError`` (numpy's ``LinAlgError`` among them), ``ArithmeticError``,
+    ``RuntimeError`` (CasADi's), and the solver errors of CVXPY when CVXPY is loaded.  A design or
+    a sweep point that raises one of these ends with status "failed" and the error's words;
+    anything else is a bug, and reaches the command line's internal-error line.
+    """
+    import sys
+
+    errors: tuple[type[BaseException], ...] = (DesignError, ValueError, ArithmeticError, RuntimeError)
+    cvxpy = sys.modules.get("cvxpy")
+    if cvxpy is not None:
+        errors += (cvxpy.error.SolverError, cvxpy.error.DCPError)
+    return errors

@@ -14,7 +14,7 @@ from typing import Callable
 from .design import Design
 from .designs import run_design
 from .designs.pole import open_loop
-from .errors import ProblemError
+from .errors import ProblemError, numerical_errors
 from .evaluate import Evaluation
 from .problem import Problem
 
@@ -52,7 +52,7 @@ def safe_design(spec, problem: Problem) -> Design:
     except ProblemError as e:
         raise ProblemError(e.message, key=f"design[{index}]" + (f".{e.key}" if e.key else ""),
                            file=problem.path) from None
-    except Exception as e:  # noqa: BLE001 - a crash of one design is that design's status
+    except numerical_errors() as e:   # a solver that cannot compute this design: its status, not the end
         return Design(name=spec.name, method=spec.method, plant=problem.plant, status="failed",
                       message=f"{type(e).__name__}: {e}")
 
@@ -87,7 +87,7 @@ def _safe_evaluate(design: Design, kwargs) -> Evaluation:
 
     try:
         return evaluate(design, **kwargs)
-    except Exception as e:  # noqa: BLE001
+    except numerical_errors() as e:   # a run that cannot be computed: the design's status
         reason = f"evaluation failed: {type(e).__name__}: {e}"
         # A design whose evaluation failed is not certified, whatever its own check said:
         # the certificate is kept as a record, marked failed with the reason.

@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import limits
-from .errors import ProblemError, clip
+from .errors import ProblemError, clip, numerical_errors
 from .analysis.modal import rigid_tolerance
 from .model.region import REGION_TOL, Region
 
@@ -267,7 +267,7 @@ def _mpc_chunk(problem, design, mus, ks, region):
         try:
             ev = evaluate(design, plant, x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, detail=False,
                           grade=sim.grade)
-        except Exception as e:   # noqa: BLE001 - a failed run is that point's result, not the sweep's end
+        except numerical_errors() as e:   # a failed run is that point's result, not the sweep's end
             failures.append((i, f"{type(e).__name__}: {e}"))
             continue
         for metric in extra:
