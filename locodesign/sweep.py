@@ -15,7 +15,6 @@ Dask cluster (``scheduler``), and give the same numbers.
 
 from __future__ import annotations
 
-import math
 import os
 import re
 from concurrent.futures import ThreadPoolExecutor

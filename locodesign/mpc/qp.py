@@ -42,7 +42,6 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.linalg import solve_discrete_are
 
-from ..errors import ProblemError
 from ..model.plant import Plant, zoh
 
 SLACK_QUADRATIC = 1e-6   # relative to the L1 penalty: keeps H positive definite
