@@ -35,7 +35,7 @@ def main() -> None:
 
     problem = ld.load_problem(ROOT / "problems" / "designs.toml")
     plant, box = problem.plant, problem.box
-    run = lambda name: (lambda: ld.run_design(problem.design_spec(name), plant, box))
+    run = lambda name: (lambda: ld.run_design(plant, problem.design_spec(name), box))
     results = {
         "place_s": timed(run("place"), 50),
         "robust_place_s": timed(run("robust-place"), 3),
@@ -57,7 +57,7 @@ def main() -> None:
         train = ld.Plant.train(n_units)
         spec = LqrSpec(name="l", method="lqr", Q=[1.0] * train.n_states, R=0.01)
         repeat = 20 if n_units <= 10 else 3
-        ours = timed(lambda: ld.run_design(spec, train), repeat)
+        ours = timed(lambda: ld.run_design(train, spec), repeat)
         solve = timed(lambda: riccati_gain(train.A, train.B, np.eye(train.n_states), R), repeat)
         ref = timed(lambda: control.lqr(train.A, train.B, np.eye(train.n_states), R), repeat)
         results[f"lqr_riccati_N{n_units}_s"] = solve          # the Riccati solve, as python-control's lqr

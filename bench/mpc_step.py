@@ -33,7 +33,7 @@ SPEED = dict(F_max=5.0, dF_max=0.5, deflection_max=0.3, v_ref=1.0, R=0.01)
 def build(task: dict, **kw):
     spec = MpcSpec(name="m", method="mpc", dt=0.1, horizon=50, **task, **kw)
     start = time.perf_counter()
-    design = ld.run_design(spec, ld.Plant.paper(), BOX)
+    design = ld.run_design(ld.Plant.paper(), spec, BOX)
     return design.controller, time.perf_counter() - start
 
 

@@ -56,7 +56,7 @@ def agreement(plant, K, mus, ks, n=2000):
 def main() -> None:
     problem = ld.load_problem(ROOT / "problems" / "paper.toml")
     plant = problem.plant
-    design = ld.run_design(problem.design_spec("paper-gain"), plant)
+    design = ld.run_design(plant, problem.design_spec("paper-gain"))
     K = design.K
     mus, ks = np.linspace(0.001, 0.01, 1000), np.linspace(2.5, 10.0, 1000)
 

@@ -48,7 +48,7 @@ def safe_design(spec, problem: Problem) -> Design:
     """One design; any crash other than bad input becomes status ``"failed"``."""
     index = problem.designs.index(spec)
     try:
-        return run_design(spec, problem.plant, problem.box)
+        return run_design(problem.plant, spec, problem.box)
     except ProblemError as e:
         raise ProblemError(e.message, key=f"design[{index}]" + (f".{e.key}" if e.key else ""),
                            file=problem.path) from None

@@ -120,7 +120,7 @@ def test_faddeev_leverrier_polynomial_is_affine_in_K():
 @pytest.fixture(scope="module")
 def robust_design():
     problem = ld.load_problem(PROBLEMS / "designs.toml")
-    return ld.run_design(problem.design_spec("robust-place"), problem.plant, problem.box), problem
+    return ld.run_design(problem.plant, problem.design_spec("robust-place"), problem.box), problem
 
 
 def test_robust_place_worst_case_confirmed_by_an_independent_sample(robust_design):
@@ -146,7 +146,7 @@ def test_robust_place_beats_place_on_the_worst_case(robust_design):
 
 def test_infeasible_robust_place_is_a_status_not_a_crash():
     problem = ld.load_problem(PROBLEMS / "infeasible.toml")
-    d = ld.run_design(problem.design_spec("fast-and-gentle"), problem.plant, problem.box)
+    d = ld.run_design(problem.plant, problem.design_spec("fast-and-gentle"), problem.box)
     assert d.status == "infeasible" and d.K is None and "IPOPT" in d.message
 
 

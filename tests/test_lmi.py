@@ -26,7 +26,7 @@ def poles_in_region(plant, K, box, region, n=2000, seed=11):
 @pytest.fixture(scope="module")
 def robust_box():
     problem = ld.load_problem(PROBLEMS / "robust-box.toml")
-    return problem, {s.name: ld.run_design(s, problem.plant, problem.box) for s in problem.designs}
+    return problem, {s.name: ld.run_design(problem.plant, s, problem.box) for s in problem.designs}
 
 
 def test_every_ok_design_of_robust_box_has_its_poles_in_its_region(robust_box):
@@ -74,7 +74,7 @@ def test_random_boxes_random_regions(seed):
 def test_h2_lmi_without_region_equals_lqr_from_riccati():
     p = Plant.paper()
     spec = H2Spec(name="h2", method="h2", Q=[10.0, 1.0, 10.0, 1.0], R=0.01, disturbance="track")
-    d = ld.run_design(spec, p)
+    d = ld.run_design(p, spec)
     K, _ = riccati_gain(p.A, p.B, np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.01]]))
     assert d.status == "ok"
     assert np.abs(d.K - K).max() / np.abs(K).max() < 1e-5
@@ -97,7 +97,7 @@ def _grid_hinf_norm(plant, K, B1, Q, R):
 def test_hinf_bound_covers_the_grid_norm_and_is_tight(disturbance):
     p = Plant.paper()
     spec = HinfSpec(name="h", method="hinf", Q=[10.0, 1.0, 10.0, 1.0], R=0.01, disturbance=disturbance)
-    d = ld.run_design(spec, p)
+    d = ld.run_design(p, spec)
     assert d.status == "ok"
     norm = _grid_hinf_norm(p, d.K, disturbance_matrix(p, disturbance), np.diag([10.0, 1.0, 10.0, 1.0]), 0.01)
     bound = d.details["hinf_bound"]
@@ -108,7 +108,7 @@ def test_hinf_bound_covers_the_grid_norm_and_is_tight(disturbance):
 
 def test_infeasible_region_is_a_status_with_a_distance():
     problem = ld.load_problem(PROBLEMS / "infeasible.toml")
-    d = ld.run_design(problem.design_spec("too-fast"), problem.plant, problem.box)
+    d = ld.run_design(problem.plant, problem.design_spec("too-fast"), problem.box)
     assert d.status == "infeasible" and d.K is None
     assert "infeasible" in d.message and d.details["infeasibility"] > 0
 

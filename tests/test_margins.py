@@ -54,13 +54,13 @@ def assert_matches_python_control(A, B, K, rtol=RTOL):
 
 
 def paper_design(spec):
-    return ld.run_design(spec, ld.Plant.paper())
+    return ld.run_design(ld.Plant.paper(), spec)
 
 
 @pytest.fixture(scope="module")
 def hinf_robust():
     problem = ld.load_problem(PROBLEMS / "robust-box.toml")
-    design = ld.run_design(problem.design_spec("hinf-robust"), problem.plant, problem.box)
+    design = ld.run_design(problem.plant, problem.design_spec("hinf-robust"), problem.box)
     assert design.status == "ok"
     return problem.plant, design.K
 

@@ -21,14 +21,14 @@ GRADE = 0.0015     # the issue's uphill grade (rise over run), unknown to every 
 @pytest.fixture(scope="module")
 def force_limited():
     problem = ld.load_problem(PROBLEMS / "force-limited.toml")
-    designs = {s.name: ld.run_design(s, problem.plant, problem.box) for s in problem.designs}
+    designs = {s.name: ld.run_design(problem.plant, s, problem.box) for s in problem.designs}
     return problem, designs
 
 
 @pytest.fixture(scope="module")
 def distributed():
     problem = ld.load_problem(PROBLEMS / "distributed-power.toml")
-    designs = {s.name: ld.run_design(s, problem.plant, problem.box) for s in problem.designs}
+    designs = {s.name: ld.run_design(problem.plant, s, problem.box) for s in problem.designs}
     return problem, designs
 
 
@@ -86,7 +86,7 @@ def test_loose_limits_give_the_discrete_lqr_gain():
     p = ld.Plant.paper()
     spec = MpcSpec(name="m", method="mpc", backend="daqp", dt=0.1, horizon=50, F_max=1e6,
                    Q=[10.0, 1.0, 10.0, 1.0], R=0.01)
-    d = ld.run_design(spec, p)
+    d = ld.run_design(p, spec)
     Ad, Bd = p.discretize(0.1)
     Q, R = np.diag([10.0, 1.0, 10.0, 1.0]), np.array([[0.01]])
     P = solve_discrete_are(Ad, Bd, Q, R)
@@ -158,7 +158,7 @@ def test_without_a_disturbance_observer_the_grade_leaves_an_offset(force_limited
     # Why offset-free: the same MPC without the observer settles below v_ref on the grade.
     problem, designs = force_limited
     spec = problem.design_spec("speed-mpc-casadi").model_copy(update={"offset_free": False, "backend": "daqp"})
-    policy = ld.run_design(spec, problem.plant, problem.box).controller
+    policy = ld.run_design(problem.plant, spec, problem.box).controller
     run = policy.simulate(problem.plant, np.zeros(4), 60.0, grade=GRADE)
     assert run.x[-1, 1] < 1.0 - 0.02
 

@@ -7,7 +7,7 @@ import locodesign as ld
 
 
 def test_max_damping_gain(paper_problem):
-    d = ld.run_design(paper_problem.design_spec("max-damping"), paper_problem.plant)
+    d = ld.run_design(paper_problem.plant, paper_problem.design_spec("max-damping"))
     gain, zeta = d.details["gain"], d.details["damping"]
     # Independent check: a brute-force scan of numpy eigenvalues over gains 0..200 in steps of 1e-3.
     p = paper_problem.plant
@@ -23,12 +23,12 @@ def test_max_damping_gain(paper_problem):
 
 def test_paper_gain_is_within_one_percent_of_max_damping(paper_problem):
     # The paper's 30.5 "for minimum overshoot" sits near the damping optimum (flat there).
-    d = ld.run_design(paper_problem.design_spec("max-damping"), paper_problem.plant)
+    d = ld.run_design(paper_problem.plant, paper_problem.design_spec("max-damping"))
     assert abs(30.5 - d.details["gain"]) / d.details["gain"] < 0.01
 
 
 def test_readme_api_example(paper_problem):
-    design = ld.run_design(paper_problem.design_spec("max-damping"), paper_problem.plant)
+    design = ld.run_design(paper_problem.plant, paper_problem.design_spec("max-damping"))
     ev = ld.evaluate(design, t_final=60.0)
     rows = ev.modal.rows()
     assert rows[0]["kind"] == "rigid-body" and rows[0]["damping"] is None

@@ -57,7 +57,7 @@ def test_char_poly_grid_is_exact():
 @pytest.mark.parametrize("name", ["paper-gain", "max-damping", "lqr"])
 def test_sweep_at_the_nominal_point_equals_the_evaluator(paper_problem, name):
     p = paper_problem.plant
-    d = ld.run_design(paper_problem.design_spec(name), p)
+    d = ld.run_design(p, paper_problem.design_spec(name))
     ev = ld.evaluate(d, x0=paper_problem.x0, t_final=60.0)
     modal = modal_metrics_grid(p, d.K, np.array([p.mu, 0.005]), np.array([p.k, 7.0]))
     assert modal["spectral_abscissa"][0, 0] == pytest.approx(ev.metrics["spectral_abscissa"], rel=1e-12)
@@ -78,7 +78,7 @@ def test_sweep_equals_the_evaluator_on_a_three_unit_train():
     from locodesign.problem import LqrSpec
 
     p = ld.Plant((50.0, 25.0, 30.0), (5.0, 5.0), 0.002, powered=(0,))   # a sweep sets every coupler to k
-    d = ld.run_design(LqrSpec(name="l", method="lqr", Q=[10.0, 1.0, 10.0, 1.0, 10.0, 1.0], R=0.01), p)
+    d = ld.run_design(p, LqrSpec(name="l", method="lqr", Q=[10.0, 1.0, 10.0, 1.0, 10.0, 1.0], R=0.01))
     assert_responses_agree(p, d, ld.evaluate(d, t_final=60.0))
 
 

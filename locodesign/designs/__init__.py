@@ -28,15 +28,17 @@ def design_function(spec):
     return getattr(import_module(f"{__name__}.{module}"), function)
 
 
-def run_design(spec, plant: Plant, box: Box | None = None) -> Design:
+def run_design(plant: Plant, spec, box: Box | None = None) -> Design:
     """Run the design ``spec`` (a validated spec from :mod:`locodesign.problem`) on ``plant``.
+
+    The arguments come in the order of every design function, ``(plant, spec, box)``.
 
     Parameters
     ----------
-    spec : DesignSpec
-        The design's keys; its class says which function runs it.
     plant : Plant
         The model to design for.
+    spec : DesignSpec
+        The design's keys; its class says which function runs it.
     box : Box, optional
         The ``[uncertainty]`` box, for robust designs.
 
