@@ -78,6 +78,15 @@ def sample(A: np.ndarray, x0: np.ndarray, h: float, n: int) -> np.ndarray:
 TAYLOR_TERMS = 18        # of expm(A s) x where ||A s||_1 <= 1: the remainder is below 1/19! ~ 1e-17
 
 
+def _taylor_terms(norm: float) -> int:
+    """Terms of the exponential's Taylor series for ``||M|| <= norm <= 1``: the remainder below 1e-17."""
+    term, j = 1.0, 0
+    while term > 1e-17 and j < TAYLOR_TERMS:
+        j += 1
+        term *= norm / (j + 1)
+    return j
+
+
 def _expm(M: np.ndarray) -> np.ndarray:
     """``expm`` of a stack of small matrices: the Taylor series where ``||M||_1 <= 1`` (a step that
     resolves the modes: exact to roundoff, in batched products), scipy's ``expm`` otherwise."""
@@ -99,12 +108,12 @@ def _states(A: np.ndarray, X_start: np.ndarray, s: np.ndarray) -> np.ndarray:
     ``expm`` per matrix; larger steps (a coarse grid) take ``expm``.
     """
     s = np.asarray(s, dtype=float)
-    norm = np.abs(A).sum(axis=1).max(axis=1) * np.abs(s)
-    if norm.max(initial=0.0) > 1.0:
+    norm = float((np.abs(A).sum(axis=1).max(axis=1) * np.abs(s)).max(initial=0.0))
+    if norm > 1.0:
         return np.einsum("gij,gj->gi", expm(A * s[:, None, None]), X_start)
     y = np.array(X_start, dtype=float)
     term = y.copy()
-    for j in range(1, TAYLOR_TERMS + 1):
+    for j in range(1, _taylor_terms(norm) + 1):
         term = np.einsum("gij,gj->gi", A, term) * (s / j)[:, None]
         y += term
     return y
@@ -115,29 +124,37 @@ def _newton(A, X_start, s0, lo, hi, residual):
     for every plant at once, ``s`` kept in ``[lo, hi]``."""
     s = np.clip(s0, lo, hi)
     A2 = A @ A
+    scale = np.max(np.abs(hi), initial=0.0)
     for _ in range(NEWTON_STEPS):
         x = _states(A, X_start, s)
         r, dr = residual(x, np.einsum("gij,gj->gi", A, x), np.einsum("gij,gj->gi", A2, x))
         step = np.where(np.abs(dr) > 0, r / np.where(dr == 0, 1.0, dr), 0.0)
-        s = np.clip(s - step, lo, hi)
+        s_new = np.clip(s - step, lo, hi)
+        done = np.abs(s_new - s).max(initial=0.0) <= 1e-14 * max(scale, 1e-300)
+        s = s_new
+        if done:   # quadratic convergence from a sample: a few steps
+            break
     return s
 
 
-def peaks(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray, offsets: np.ndarray | None = None
-          ) -> np.ndarray:
+def peaks(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray, offsets: np.ndarray | None = None,
+          Y: np.ndarray | None = None) -> np.ndarray:
     """``max_t |r' x(t) - offset|`` over the rows ``r`` for every plant: (g,), exact between samples.
 
     From the best sample, Newton's method on ``d/dt r'x = r' A x = 0`` inside the two sample
     intervals around it; the refined value is kept only where it is the same peak (same sign)
     and not below the best sample.  ``offsets`` (g,): one per plant (the final value), with one row.
+    ``Y`` (n, g, rows): the sampled outputs ``X @ rows'`` when the caller has them already.
     """
     g = A.shape[0]
     h = t[1] - t[0]
     cols = np.arange(g)
     offsets = np.zeros(g) if offsets is None else np.asarray(offsets, dtype=float)
     best = np.zeros(g)
-    for r in np.atleast_2d(rows):
-        e = X @ r - offsets[None, :]                 # (n, g)
+    rows = np.atleast_2d(rows)
+    Y = X @ rows.T if Y is None else Y
+    for q, r in enumerate(rows):
+        e = Y[:, :, q] - offsets[None, :] if np.any(offsets) else Y[:, :, q]   # (n, g)
         i = np.argmax(np.abs(e), axis=0)
         sampled = np.abs(e[i, cols])
         sign = np.sign(e[i, cols])
@@ -154,7 +171,7 @@ GRAZE = 1e-2   # a sampled local maximum this close below the band may exceed it
 
 
 def settling_times(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray, finals: np.ndarray,
-                   band: float, coarse: np.ndarray, tol: float) -> np.ndarray:
+                   band: float, coarse: np.ndarray, tol: float, y: np.ndarray | None = None) -> np.ndarray:
     """Last time ``|c'x(t) - y_final|`` leaves ``band`` times its (exact) peak, for every plant: (g,).
 
     ``finals`` NaN: the output does not settle (inf).  0 where it never leaves the band, inf where
@@ -170,16 +187,19 @@ def settling_times(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray, f
     if not ok.any():
         return result
     finals0 = np.where(ok, finals, 0.0)
-    y = X @ c
+    y = X @ c if y is None else y
     e = y - finals0[None, :]
     err = np.abs(e)
-    limit = band * peaks(A, t, X, c[None, :], finals0)
+    limit = band * peaks(A, t, X, c[None, :], finals0, y[:, :, None])
     outside = err > limit[None, :]
     last = np.where(outside.any(axis=0), len(t) - 1 - np.argmax(outside[::-1], axis=0), -1)
-    # Excursions between samples: refine the sampled local maxima just below the band, all at once.
-    interior = (err[1:-1] >= err[:-2]) & (err[1:-1] >= err[2:]) & (err[1:-1] > (1 - GRAZE) * limit[None, :])
+    # Excursions between samples: refine the sampled local maxima just below the band, all at once
+    # (only after the earliest last exit: nothing before it can be the last one).
+    first = int(max(1, np.where(last >= 0, last, len(t) - 2).min(initial=len(t) - 2) + 1))
+    tail = err[first - 1:]
+    interior = (tail[1:-1] >= tail[:-2]) & (tail[1:-1] >= tail[2:]) & (tail[1:-1] > (1 - GRAZE) * limit[None, :])
     k, j = np.nonzero(interior)
-    k = k + 1
+    k = k + first
     later = k > last[j]
     k, j = k[later], j[later]
     start = np.full(g, np.nan)          # the start of the interval in which the last crossing lies
@@ -259,19 +279,29 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
     X = sample(As, x0, h, n_samples)
     t = np.arange(n_samples) * h
     coarse = h * w_max[idx] > RESOLVED
-    for label, c in (("v1", C_v1), ("deflection", deflection_rows[0] if len(deflection_rows) else None)):
-        if c is None:
-            out[f"settling_time_{label}"][idx] = 0.0
-            continue
-        finals = np.array([_final(As[j], x0, c, tol) for j in range(len(idx))])
-        out[f"settling_time_{label}"][idx] = settling_times(As, t, X, c, finals, band, coarse, tol)
-    out["peak_deflection"][idx] = peaks(As, t, X, deflection_rows) if len(deflection_rows) else 0.0
-    out["peak_force"][idx] = peaks(As, t, X, force_rows) if force_rows is not None and len(force_rows) else 0.0
+    labels = [("v1", C_v1)] + ([("deflection", deflection_rows[0])] if len(deflection_rows) else [])
+    watched = np.vstack([c for _, c in labels])
+    has_force = force_rows is not None and len(force_rows)
+    rows = np.vstack([watched, deflection_rows] + ([np.atleast_2d(force_rows)] if has_force else []))
+    Y = X @ rows.T                                               # every output sampled once: (n, g, rows)
+    finals = _finals(As, x0, watched, tol)                       # (g, outputs)
+    for q, (label, c) in enumerate(labels):
+        out[f"settling_time_{label}"][idx] = settling_times(As, t, X, c, finals[:, q], band, coarse, tol, Y[:, :, q])
+    if not len(deflection_rows):
+        out["settling_time_deflection"][idx] = 0.0
+    n_w, n_d = len(watched), len(deflection_rows)
+    out["peak_deflection"][idx] = peaks(As, t, X, deflection_rows, Y=Y[:, :, n_w:n_w + n_d]) if n_d else 0.0
+    out["peak_force"][idx] = peaks(As, t, X, force_rows, Y=Y[:, :, n_w + n_d:]) if has_force else 0.0
     out["metric_horizon_s"][idx] = T
     out["metric_step_s"][idx] = h
     return out
 
 
-def _final(A, x0, c, tol) -> float:
-    value = final_value(A, x0, c[None, :], tol)
-    return np.nan if value is None else float(value[0])
+def _finals(A: np.ndarray, x0: np.ndarray, C: np.ndarray, tol: float) -> np.ndarray:
+    """Final values (g, rows) of ``C x(t)`` for every plant; NaN where the output does not settle."""
+    out = np.full((A.shape[0], C.shape[0]), np.nan)
+    for j in range(A.shape[0]):
+        value = final_value(A[j], x0, C, tol)
+        if value is not None:
+            out[j] = value
+    return out
