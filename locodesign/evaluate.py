@@ -96,7 +96,7 @@ class Evaluation:
 
 def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float = 60.0,
              band: float = 0.02, dt: float | None = None, detail: bool = True, grade: float = 0.0,
-             box=None) -> Evaluation:
+             box=None, progress=None) -> Evaluation:
     """Evaluate a design on ``plant`` (default: the plant it was designed for).
 
     Parameters
@@ -120,6 +120,8 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     box : Box, optional
         Where a speed task is also run at every vertex; status ``"missed"`` when v1 does
         not reach v_ref at a vertex where the force limits can hold it.
+    progress : callable, optional
+        ``progress(done, total)`` in closed-loop steps, for the runs of an MPC design.
 
     Returns
     -------
@@ -134,7 +136,7 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     status, message, task, timings = design.status, "", (), {}
     if design.controller is not None:
         responses, metrics, timings, (missed, limited), task = _simulated_responses(design, plant, x0, t_final,
-                                                                                    band, grade, box)
+                                                                                    band, grade, box, progress)
         if missed:
             status, message = "missed", "speed task missed: " + "; ".join(missed)
         if limited:   # no controller within the limits could have: said, but not held against the design
@@ -207,7 +209,7 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     return responses, metrics
 
 
-def _simulated_responses(design, plant, x0, t_final, band, grade, box):
+def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=None):
     """Responses of a controller that is not a fixed gain (MPC), by closed-loop simulation.
 
     Regulation: the impulse starts at ``B`` (v1 = 1/M1), the step from rest with a
@@ -220,13 +222,25 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box):
     speed task was missed although the limits allow it, and where the limits do not.
     """
     policy = design.controller
+    steps = int(round(t_final / policy.dt)) + 1
+    n_runs = 3 + (4 if policy.v_ref is not None and box is not None else 0)
+    done = [0]
+
+    def step_progress(k, n):   # the runs of this evaluation as one count of steps
+        if progress is not None:
+            progress(done[0] * steps + k + 1, n_runs * steps)
+
+    def next_run():
+        done[0] += 1
+
     B0 = plant.B[:, 0]
     rest = np.zeros(plant.n_states)
     base = rest if policy.v_ref is None else policy.cruise_state
     responses, runs = {}, {}
     for name, start, disturbance in (("impulse", base + B0, 0.0), ("step", base, 1.0),
                                      ("initial", policy.task_start(x0), 0.0)):
-        run = policy.simulate(plant, start, t_final, disturbance=disturbance, grade=grade)
+        run = policy.simulate(plant, start, t_final, disturbance=disturbance, grade=grade, progress=step_progress)
+        next_run()
         if not run.ok:
             raise DesignError(f"{name} run: {run.message}")
         runs[name] = run
@@ -253,7 +267,8 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box):
         task_details.append(speed_task_result(policy, plant, runs["initial"], band, grade))
         for mu, k in (box.vertices() if box is not None else []):
             corner = plant.with_parameters(mu=mu, k=k)
-            run = policy.simulate(corner, policy.task_start(x0), t_final, grade=grade)
+            run = policy.simulate(corner, policy.task_start(x0), t_final, grade=grade, progress=step_progress)
+            next_run()
             if not run.ok:
                 raise DesignError(f"speed task at (mu, k) = ({mu:g}, {k:g}): {run.message}")
             runs[f"vertex {mu:g}, {k:g}"] = run
@@ -267,6 +282,9 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box):
             if not result.met:
                 (missed if result.feasible else limited).append(result.describe())
     metrics["max_force_violation"] = max(run.force_violation for run in runs.values())
+    metrics["softened_steps"] = float(sum(run.softened_steps for run in runs.values()))
+    if policy.settings.deflection_max is not None:
+        metrics["deflection_excess"] = max(run.deflection_excess for run in runs.values())
     metrics["max_constraint_violation"] = max(run.max_violation for run in runs.values())
     times = np.concatenate([run.solve_time for run in runs.values()])
     timings = {"median_step_s": float(np.median(times)), "max_step_s": float(times.max())}
@@ -325,14 +343,16 @@ def _holdable_speed(pull: float, mass: float, mu: float, g: float, grade: float)
 
 
 def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: float,
-                     deflection_max: float | None) -> tuple[float, float, str]:
+                     deflection_max: float | None, F_min=None) -> tuple[float, float, str]:
     """The shortest time in which any controller within the limits can bring the train from rest
     into the band around ``v_ref``, the highest speed the limits can hold, and which limit sets them.
 
-    Two bounds, each exact for its block: the whole train pulled by the summed traction
-    ``sum F_max``; and, with a deflection limit, the units behind each coupler j, which only
-    coupler j can pull, with at most ``k_j deflection_max`` (coupler damping neglected).
-    Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
+    Bounds, each exact for its block: the whole train, pulled by the summed traction; and, with
+    a deflection limit, for every coupler j the units ahead of it and the units behind it, each
+    driven by its own powered units' traction plus at most ``k_j deflection_max`` through the
+    coupler (in tension for the block behind, in compression for the block ahead; coupler
+    damping neglected).  Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
+    A negative ``v_ref`` is the same with the braking limits ``-F_min``.
 
     Returns
     -------
@@ -343,30 +363,39 @@ def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: floa
     reason : str
         The limit that sets ``time``, with its numbers.
     """
-    v_target = (1.0 - band) * v_ref
+    direction = 1.0 if v_ref >= 0 else -1.0
+    caps = np.asarray(F_max if direction > 0 else -np.asarray(F_min if F_min is not None else -np.asarray(F_max)),
+                      dtype=float)
+    speed, slope = abs(v_ref), direction * grade
+    v_target = (1.0 - band) * speed
     masses = np.asarray(plant.masses)
+    traction = np.zeros(plant.n_units)
+    np.add.at(traction, list(plant.powered), np.broadcast_to(caps, (plant.n_inputs,)))
     mu_g = plant.mu * plant.g
     total = float(masses.sum())
-    need = plant.g * total * (plant.mu * v_ref + grade)
-    pull = float(np.sum(F_max))
-    time = _time_to_speed(pull, total, mu_g, plant.g * total * grade, v_target)
-    best = _holdable_speed(pull, total, plant.mu, plant.g, grade)
+    need = plant.g * total * (plant.mu * speed + slope)
+    pull = float(traction.sum())
+    time = _time_to_speed(pull, total, mu_g, plant.g * total * slope, v_target)
+    best = _holdable_speed(pull, total, plant.mu, plant.g, slope)
     reason = (f"the force limit cannot hold v_ref = {v_ref:g} m/s: the resistance there is {need:.4g} N, the "
               f"limit {pull:.4g} N" if need > pull else
               f"the force limit ({pull:.4g} N) needs {time:.4g} s to bring the train into the band")
     if deflection_max is not None:
         for j, k in enumerate(plant.stiffness):
-            behind = float(masses[j + 1:].sum())
-            t_j = _time_to_speed(k * deflection_max, behind, mu_g, plant.g * behind * grade, v_target)
-            best = min(best, _holdable_speed(k * deflection_max, behind, plant.mu, plant.g, grade))
-            if t_j > time:
-                hold = plant.g * behind * (plant.mu * v_ref + grade)
-                time = t_j
-                reason = (f"coupler {j + 1} (k = {k:g} N/m, deflection_max = {deflection_max:g} m) pulls at most "
-                          f"{k * deflection_max:.4g} N, " + (
-                              f"less than the {hold:.4g} N that hold the units behind it at v_ref"
-                              if not np.isfinite(t_j) else
-                              f"which brings the units behind it into the band in no less than {t_j:.4g} s"))
+            for block, where in ((slice(j + 1, None), "behind"), (slice(0, j + 1), "ahead of")):
+                mass = float(masses[block].sum())
+                own = float(traction[block].sum())
+                drive = own + k * deflection_max
+                t_block = _time_to_speed(drive, mass, mu_g, plant.g * mass * slope, v_target)
+                best = min(best, _holdable_speed(drive, mass, plant.mu, plant.g, slope))
+                if t_block > time:
+                    hold = plant.g * mass * (plant.mu * speed + slope)
+                    time = t_block
+                    reason = (f"the units {where} coupler {j + 1} (k = {k:g} N/m, deflection_max = "
+                              f"{deflection_max:g} m) get at most {drive:.4g} N ({own:.4g} N of their own traction "
+                              f"and {k * deflection_max:.4g} N through the coupler), " + (
+                                  f"less than the {hold:.4g} N that hold them at v_ref" if not np.isfinite(t_block)
+                                  else f"which bring them into the band in no less than {t_block:.4g} s"))
     return time, best, reason
 
 
@@ -377,8 +406,9 @@ def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> S
     v1 = run.x[:, 1]
     t_band = settling_time(run.t, v1, v_ref, band)
     fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade,
-                                             policy.settings.deflection_max)
-    feasible = fastest < run.t[-1]
+                                             policy.settings.deflection_max, policy.F_min)
+    met = bool(np.isfinite(t_band))
+    feasible = fastest < run.t[-1] or met     # a run that met the task proves it feasible
     if feasible:
         reason = ""
     elif np.isfinite(fastest):
@@ -386,7 +416,7 @@ def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> S
     else:
         reason += f"; the limits hold at most {best:.4g} m/s"
     return SpeedTaskResult(float(plant.mu), float(plant.k), float(v_ref), float(v1[-1]), float(t_band),
-                           bool(np.isfinite(t_band)), bool(feasible), reason, float(best))
+                           met, bool(feasible), reason, float(best))
 
 
 def _frequency_data(design, plant):

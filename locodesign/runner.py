@@ -58,10 +58,12 @@ def safe_design(spec, problem: Problem) -> Design:
 
 
 def run_problem(problem: Problem, names: list[str] | None = None, detail: bool = True,
-                on_design: Callable[[str], None] | None = None) -> RunResult:
+                on_design: Callable[[str], None] | None = None,
+                on_steps: Callable[[int, int], None] | None = None) -> RunResult:
     """Design and evaluate; ``detail=False`` skips responses (for ``eig``).
 
-    ``on_design(text)`` is told what is being done ("designing NAME", "evaluating NAME").
+    ``on_design(text)`` is told what is being done ("designing NAME", "evaluating NAME");
+    ``on_steps(done, total)`` counts the closed-loop steps of an MPC design's evaluation.
     """
     designs = design_all(problem, names, (lambda n: on_design(f"designing {n}")) if on_design else None)
     sim = problem.simulation
@@ -75,9 +77,9 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
         for d in designs:
             if on_design:
                 on_design(f"evaluating {d.name}" + (" (closed-loop runs)" if d.controller is not None else ""))
-            evaluations.append(_safe_evaluate(d, kwargs))
+            evaluations.append(_safe_evaluate(d, dict(kwargs, progress=on_steps)))
         evaluations = tuple(evaluations)
-        return RunResult(problem, evaluate(ol, **dict(kwargs, box=None)), evaluations)
+        return RunResult(problem, evaluate(ol, **dict(kwargs, box=None, progress=None)), evaluations)
     light = lambda d: Evaluation(name=d.name, method=d.method, status=d.status, K=d.K, modal=d.modal_table(), design=d)
     return RunResult(problem, light(ol), tuple(light(d) for d in designs))
 

@@ -466,7 +466,8 @@ class _Runner:
         self.workers = workers
 
     def local(self, fn, *args):
-        return ("value", fn(*args))
+        # Computed when its result is asked for, so that progress counts it as it is done.
+        return ("call", (fn, args))
 
     def submit(self, fn, *args):
         if self.client is not None:
@@ -484,11 +485,14 @@ class _Runner:
                 self.pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
                                                 initializer=_worker_init)
             return ("pool", self.pool.submit(fn, *args))
-        return ("value", fn(*args))
+        return ("call", (fn, args))
 
     def result(self, handle):
         kind, value = handle
-        return value.result() if kind in ("dask", "pool") else value
+        if kind == "call":
+            fn, args = value
+            return fn(*args)
+        return value.result()
 
     def close(self, cancel: bool = False):
         """Stop the workers; ``cancel`` (Ctrl-C, an error) drops queued chunks and

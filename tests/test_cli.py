@@ -39,6 +39,8 @@ BAD_FILES = {
     "not TOML": ("[plant\nM1 = 50\n", "not valid TOML"),
     "robust without box": (GOOD_PLANT + '[[design]]\nname = "r"\nmethod = "lmi-region"\nalpha = 0.1\n'
                            'robust = true\n', "design[0].robust"),
+    "newline in a name": (GOOD_PLANT + '[[design]]\nname = "a\\nb"\nmethod = "open-loop"\n', "design[0].name"),
+    "escape in a name": (GOOD_PLANT + '[[design]]\nname = "a\\u001b[31mb"\nmethod = "open-loop"\n', "design[0].name"),
     "missing gain": (GOOD_PLANT + '[[design]]\nname = "o"\nmethod = "output-feedback"\n', "design[0].gain"),
     "impossible force limit": (GOOD_PLANT + '[[design]]\nname = "m"\nmethod = "mpc"\nF_max = 0.5\nv_ref = 10.0\n',
                                "design[0].F_max"),
@@ -290,6 +292,7 @@ def test_a_failed_evaluation_carries_no_passed_certificate():
 
     class Broken:   # a controller whose closed-loop run crashes
         v_ref = None
+        dt = 0.1
 
         def task_start(self, x0):
             raise RuntimeError("run crashed")

@@ -37,7 +37,7 @@ SWEEP = {"mu": {"min": 0.001, "max": 0.01, "n": 3}, "k": {"min": 2.5, "max": 10.
 # compare draws seven figures per run: three designs keep it near a second
 COMPARED = dict(BASE, design=[d for d in BASE["design"] if d["name"] in ("paper-gain", "lqr", "place")])
 
-ODD_STRINGS = ["", "x\n![leak](/etc/hostname)\ny", "$\\frobnicate$", "[bold]red[/]", "[/]", "x[/bold]", "<script>", "a|b", "_hidden",
+ODD_STRINGS = ["", "x\n![leak](/etc/hostname)\ny", "x ![leak](/etc/hostname) y", "a\x1b[31mred", "$\\frobnicate$", "[bold]red[/]", "[/]", "x[/bold]", "<script>", "a|b", "_hidden",
                "25", "true", "nan", "-0.3+0.4j", "é\u202e", "x" * 600]
 VALUES = st.one_of(
     st.sampled_from([math.nan, math.inf, -math.inf, 0.0, -0.0, 1e300, -1e300, 1e-300, -1.0, 0, 1, -1, 2 ** 62,
@@ -168,7 +168,7 @@ def test_command_line_misuse_never_crashes(tmp_path_factory, argv):
     assert "Traceback" not in err and len([x for x in err.splitlines() if x.startswith("error:")]) <= 1
 
 
-LEAKS = ["x\n![leak]({path})\ny", "![x]({path})", "<img src=\"{path}\">", "[a]({path})", "![leak]({relative})",
+LEAKS = ["x ![leak]({path}) y", "![x]({path})", "<img src=\"{path}\">", "[a]({path})", "![leak]({relative})",
          "$![m]({path})$", "![leak](file://{path})"]
 
 

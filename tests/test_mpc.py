@@ -235,6 +235,33 @@ def test_when_every_solver_fails_the_shifted_plan_is_applied_within_the_limits(f
     assert run.x[-1, 1] == pytest.approx(reference.x[-1, 1], abs=0.05)   # and the task goes on
 
 
+def test_a_hard_limit_lost_mid_run_is_softened_not_abandoned():
+    # A hard 0.5 m deflection limit designed on k = 6 N/m, run on k = 3 (the coupler is softer
+    # than the model): mid-run no move can keep the hard limit.  The controller solves that step
+    # with the limit soft instead of holding a stale plan at full traction (which ran v1 to
+    # 3.3 m/s for v_ref = 0.9 and the deflection to 0.78 m), and the task is still met.
+    p = ld.Plant((60.0, 30.0), (6.0,), 0.003)
+    spec = MpcSpec(name="hard", method="mpc", backend="daqp", dt=0.1, horizon=40, F_max=6.0, F_min=-3.0, dF_max=0.5,
+                   deflection_max=0.5, deflection_soft=False, v_ref=0.9, R=0.01)
+    policy = ld.run_design(p, spec).controller
+    run = policy.simulate(p.with_parameters(mu=0.001, k=3.0), np.zeros(4), 70.0)
+    assert run.ok and run.softened_steps > 0 and run.fallback_steps == 0
+    assert run.deflection_excess < 0.1 and abs(run.x[-1, 1] - 0.9) <= 0.02 * 0.9
+    assert within_limits(run, policy) <= FORCE_TOL
+    # The excess is measured on the trajectory, not taken from the QP.
+    assert run.deflection_excess == pytest.approx(max(0.0, np.abs(run.deflection).max() - 0.5), abs=0)
+
+
+def test_the_shifted_plan_lasts_a_horizon_at_most(force_limited):
+    problem, designs = force_limited
+    policy = designs["speed-mpc-casadi"].controller
+    chain = policy.solver_chain()
+    ctrl = policy.new_controller(flaky_chain(chain, set(range(20, 200)), len(chain)))
+    run = policy.simulate(problem.plant, np.zeros(4), 20.0, controller=ctrl)
+    assert not run.ok and run.fallback_steps == policy.settings.horizon - 1
+    assert "used up" in run.message and np.all(np.isnan(run.F[-1]))
+
+
 def test_a_hard_limit_that_cannot_be_met_stops_the_run_with_its_status(tmp_path, capsys):
     text = (PROBLEMS / "force-limited.toml").read_text().split("# -- regulation")[0]
     text += ('[[design]]\nname = "hard"\nmethod = "mpc"\ndt = 0.1\nhorizon = 20\nF_max = 20.0\n'

@@ -37,8 +37,9 @@ def _digits(text: str) -> int:
 
 def _positive_finite(text: str) -> float:
     value = float(text)
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0, got {clip(text, 40)}")
+    if not (math.isfinite(value) and 0 < value <= limits.MAX_MAGNITUDE):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 and at most {limits.MAX_MAGNITUDE:g}, "
+                                         f"got {clip(text, 40)}")
     return value
 
 
@@ -96,6 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader went away (`locodesign eig --json | head`): what it read is what it wanted.
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except Exception as e:  # noqa: BLE001 - a bug still gets one line, not a traceback
         print(f"error: internal error, please report it: {clip(f'{type(e).__name__}: {e}', limits.MAX_ERROR_CHARS)}",
               file=sys.stderr)
@@ -152,15 +159,16 @@ def cmd_compare(args) -> int:
         from .progress import Progress
 
         n_designs = len(args.design) if args.design else len(problem.designs)
-        with Progress("compare", total=2 * n_designs + (problem.sweep is not None)) as progress:
-            result = run_problem(problem, args.design, on_design=progress.phase)
+        with Progress("compare", total=2 * n_designs + (problem.sweep is not None) + 1) as progress:
+            result = run_problem(problem, args.design, on_design=progress.phase, on_steps=progress.within)
             robustness = []
             if problem.sweep is not None:
                 from ..sweep import robustness_summary
 
                 progress.phase("robustness over the [sweep] grid")
                 robustness = robustness_summary(problem, result.evaluations)
-        written = write_compare(result, tmp, robustness=robustness)
+            progress.phase("writing the report and its figures")
+            written = write_compare(result, tmp, robustness=robustness)
     print_comparison(console, result)
     console.print(f"wrote {', '.join(written)} to {console_text(args.out)}")
     if not any(ev.status == "ok" for ev in result.evaluations):

@@ -63,7 +63,11 @@ def run_mpc_command(args, problem, console) -> int:
             ("force limit exceeded by (N)", "none" if run.force_violation == 0 else f"{run.force_violation:.3g}"),
             ("max constraint violation (scaled)", f"{run.max_violation:.3g}"),
             ("steps recovered by a second solver", f"{run.recovered_steps}"),
+            ("steps with the hard deflection limit softened", f"{run.softened_steps}"),
             ("steps on the shifted plan", f"{run.fallback_steps}")]
+    if policy.settings.deflection_max is not None:
+        rows.append(("deflection limit exceeded by (m), on the trajectory",
+                     "none" if run.deflection_excess == 0 else f"{run.deflection_excess:.4g}"))
     if len(times):
         rows.append(("solve time median / max (ms)", f"{np.median(times):.4g} / {times.max():.4g}"))
     if spec.backend != "clipped-lqr" and len(times):
@@ -74,13 +78,14 @@ def run_mpc_command(args, problem, console) -> int:
     for name, value in rows:
         table.add_row(name, value)
     console.print(table)
-    task_missed = False
+    task_missed, task = False, None
     if policy.v_ref is not None and run.ok:
         from ..evaluate import speed_task_result
 
-        result = speed_task_result(policy, plant, run, sim.settling_band, sim.grade)
-        task_missed = not result.met
-        console.print(("task met: " if result.met else "[bold red]task missed[/]: ") + result.describe())
+        task = speed_task_result(policy, plant, run, sim.settling_band, sim.grade)
+        task_missed = task.feasible and not task.met   # where the limits cannot, it is said, not held against it
+        label = "task met: " if task.met else "[bold red]task missed[/]: " if task_missed else "task out of reach: "
+        console.print(label + console_text(task.describe()))
     if not run.ok:
         console.print(f"[bold red]stopped[/]: {run.message}")
 
@@ -90,7 +95,10 @@ def run_mpc_command(args, problem, console) -> int:
                 "status": list(run.status), "source": list(run.source), "iterations": run.iterations,
                 "solve_time": run.solve_time, "max_violation": run.force_violation,
                 "max_constraint_violation_scaled": run.max_violation, "recovered_steps": run.recovered_steps,
-                "fallback_steps": run.fallback_steps, "failed_step": run.failed_step, "message": run.message,
+                "fallback_steps": run.fallback_steps, "softened_steps": run.softened_steps,
+                "deflection_excess": run.deflection_excess, "failed_step": run.failed_step,
+                "message": run.message or ("" if task is None or task.met else task.describe()),
+                "task": None if task is None else task.as_dict(),
                 "F_min": policy.F_min, "F_max": policy.F_max,
                 "plant": {"mu": plant.mu, "k": plant.k, "grade": sim.grade}}
         from .output import write_file

@@ -43,6 +43,7 @@ class Progress:
         self._last_line = -float("inf")
         self._done = 0
         self._bar = self._task = None
+        self._phase = ""
 
     def __enter__(self) -> "Progress":
         if self.interactive:
@@ -71,6 +72,7 @@ class Progress:
     def phase(self, text: str, advance: bool = True) -> None:
         """A new phase of the work ("designing NAME"); counts one unit of ``total`` when ``advance``."""
         count = f" ({self._done + 1}/{self.total})" if self.total and advance else ""
+        self._phase = text
         if self._bar is not None:
             from ..report.text import console_text
 
@@ -91,3 +93,14 @@ class Progress:
         elif done == self.total or time.monotonic() - self._last_line >= self.interval:
             of = f"/{self.total}" if self.total else ""
             self._line(f"{self.title}: {done}{of}{' ' + self.unit if self.unit else ''}")
+
+    def within(self, done: int, total: int, unit: str = "steps") -> None:
+        """Counts inside the current phase (the closed-loop steps of an evaluation): in a log at most
+        one line per ``interval``, and the last; in a terminal, in the bar's description."""
+        if self._bar is not None:
+            from ..report.text import console_text
+
+            self._bar.update(self._task, description=f"{self.title}: {console_text(self._phase)} "
+                                                     f"{done}/{total} {unit}")
+        elif done == total or time.monotonic() - self._last_line >= self.interval:
+            self._line(f"  {self._phase}: {done}/{total} {unit}")

@@ -24,6 +24,7 @@ on every scenario's prediction, one disturbance estimate per scenario.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -94,13 +95,16 @@ def mpc(plant: Plant, spec, box=None) -> Design:
     except (np.linalg.LinAlgError, ValueError) as e:
         return Design(name=spec.name, method=spec.method, plant=plant, status="failed",
                       solver=SolverInfo(spec.backend, "error"), message=f"building the QP failed: {e}")
+    softened = None
+    if settings.deflection_max is not None and not settings.deflection_soft and spec.backend != "clipped-lqr":
+        softened = multi_stage(plants, tasks, replace(settings, deflection_soft=True), spec.branch_block)[0]
     pc = pieces[0]
     K_task = None
     if spec.backend == "clipped-lqr":
         S = settings.R + pc.Bd.T @ pc.P @ pc.Bd
         K_task = np.linalg.solve(S, pc.Bd.T @ pc.P @ pc.Ad)
     tau = spec.observer_time_constant if spec.v_ref is not None and spec.offset_free else None
-    policy = MpcPolicy(spec.backend, qp, tuple(pieces), settings, plant, tau, K_task)
+    policy = MpcPolicy(spec.backend, qp, tuple(pieces), settings, plant, tau, K_task, softened)
     if spec.backend != "clipped-lqr":
         policy.solver_chain()        # compile what the backend compiles (CVXPY) now, not in the first run
     build = time.perf_counter() - start

@@ -55,7 +55,8 @@ def per_unit(value, n_inputs: int, key: str) -> np.ndarray:
     if v.shape == (1,):
         return np.full(n_inputs, float(v[0]))
     if v.shape != (n_inputs,):
-        raise ProblemError(f"has {v.size} entries, expected 1 or {n_inputs} (one per powered unit)", key=key)
+        expected = "1 (one powered unit)" if n_inputs == 1 else f"1 or {n_inputs} (one per powered unit)"
+        raise ProblemError(f"has {v.size} entries, expected {expected}", key=key)
     return v
 
 

@@ -43,6 +43,8 @@ class ClosedLoopRun:
     deflection: np.ndarray | None = None
     recovered_steps: int = 0
     fallback_steps: int = 0
+    softened_steps: int = 0
+    deflection_excess: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -90,7 +92,7 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
     F = np.full((steps + 1, m), np.nan)
     X[0] = x0
     status, source, iterations, times = [], [], [], []
-    recovered = 0
+    recovered = softened = 0
     max_violation = 0.0
     failed, message = None, ""
     last = steps
@@ -107,6 +109,7 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
             break
         max_violation = max(max_violation, result.violation)
         recovered += result.recovered
+        softened += result.softened
         F[k] = result.F
         if k < steps:
             X[k + 1] = Ad @ X[k] + Bd @ F[k] + drift
@@ -120,6 +123,10 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
     t = np.arange(last + 1) * dt
     F, X = F[: last + 1], X[: last + 1]
     fallback = sum(1 for s in source if s == "shifted plan")
+    deflection = X @ plant.deflection_matrix.T if plant.n_units > 1 else None
+    limit = policy.settings.deflection_max
+    # Measured on the trajectory, not taken from the QP: what the train did, whatever produced the moves.
+    excess = 0.0 if limit is None or deflection is None else float(max(0.0, np.abs(deflection).max() - limit))
     return ClosedLoopRun(t, X, F, tuple(status), tuple(source), np.array(iterations), np.array(times),
                          max_violation, force_violation(F, policy.F_min, policy.F_max), failed, message,
-                         X @ plant.deflection_matrix.T if plant.n_units > 1 else None, recovered, fallback)
+                         deflection, recovered, fallback, softened, excess)

@@ -3,11 +3,16 @@
 Recovery follows industrial MPC practice.  Each step tries the backend's
 solvers in turn -- the primary one, a cold retry where the primary keeps a
 warm start, then Clarabel -- and takes the first answer that passes the
-independent check (:func:`locodesign.mpc.backends.check`).  If none does, the
-step applies the *shifted plan*: the next move of the last accepted move
-sequence (its last move once the horizon is used up), clipped to the force
-and rate limits.  Only a start with no plan to fall back on stops the run,
-and then with every solver's words.
+independent check (:func:`locodesign.mpc.backends.check`).  A *hard*
+deflection limit that no move can meet any more (a model that was wrong
+about the coupler) is then relaxed for this step: the same QP with the limit
+soft (its exact penalty), so the controller keeps pulling the coupler back
+instead of giving up; such steps are counted as softened (at the start the
+hard limit is the user's: a start that cannot meet it stops the run).  If no solver finds
+a move, the step applies the *shifted plan*: the next move of the last
+accepted move sequence, clipped to the force and rate limits, for at most the
+horizon.  Only a start with no plan to fall back on, or a plan used up, stops
+the run, and then with every solver's words.
 
 The controller is mutable run state (warm starts, the disturbance estimate,
 the plan); the frozen design holds the :class:`~locodesign.mpc.policy.MpcPolicy`
@@ -17,13 +22,14 @@ that makes a fresh one for every run.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .backends import check
 
 SHIFTED_PLAN = "shifted plan"
+SOFTENED = "softened limit"
 
 
 @dataclass(frozen=True)
@@ -39,6 +45,7 @@ class StepResult:
     solve_time: float
     violation: float
     recovered: bool = False
+    softened: bool = False
 
     @property
     def ok(self) -> bool:
@@ -64,7 +71,8 @@ class MpcController:
         self.policy = policy
         self.qp = policy.qp
         self.solvers = list(solvers) if solvers is not None else policy.solver_chain()
-        for solver in self.solvers:
+        self._softened_solvers = policy.softened_chain()
+        for solver in self.solvers + self._softened_solvers:
             solver.reset()
         self.observer = policy.new_observer()
         self.F_prev = np.zeros(self.qp.n_inputs)
@@ -90,11 +98,37 @@ class MpcController:
                 return self._apply(StepResult(checked.F, status, solver.label, iterations, seconds,
                                               checked.violation, recovered=i > 0))
             words.append(checked.words)
+        if infeasible and self.policy.softened is not None and self._plan is not None:
+            softened = self._softened(x, d)
+            seconds += softened[1]
+            if softened[0] is not None:
+                return self._apply(replace(softened[0], status=f"{softened[0].status} (after {'; '.join(words)})",
+                                           solve_time=seconds, iterations=iterations + softened[0].iterations))
         if self._plan is None:
             reason = "no admissible move (infeasible)" if infeasible else "no solver found a move"
             return StepResult(None, f"{reason}: {'; '.join(words)}", "", iterations, seconds, float("inf"))
+        if self._plan_age + 1 >= len(self._plan) // self.qp.n_inputs:
+            return StepResult(None, f"the shifted plan is used up after {self._plan_age} steps: {'; '.join(words)}", "",
+                              iterations, seconds, float("inf"))
         return self._apply(StepResult(self._shifted_plan(), f"{SHIFTED_PLAN} ({'; '.join(words)})", SHIFTED_PLAN,
                                       iterations, seconds, 0.0))
+
+    def _softened(self, x, d):
+        """This step's QP with the hard deflection limit made soft: ``(StepResult or None, seconds)``."""
+        qp = self.policy.softened
+        theta = qp.theta(x, self.F_prev, d)
+        g = qp.G @ theta
+        lba, uba = qp.bounds(theta)
+        seconds = 0.0
+        for solver in self._softened_solvers:
+            attempt = solver.solve(theta, g, lba, uba)
+            seconds += attempt.seconds
+            checked = check(qp, attempt, theta)
+            if checked.ok:
+                self._plan, self._plan_age = qp.plan @ checked.w, 0
+                return StepResult(checked.F, f"{SOFTENED}: {checked.words}", SOFTENED, attempt.iterations, seconds,
+                                  checked.violation, softened=True), seconds
+        return None, seconds
 
     def _shifted_plan(self) -> np.ndarray:
         """The next move of the last accepted sequence, inside the force and rate limits."""

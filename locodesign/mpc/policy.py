@@ -30,6 +30,9 @@ class MpcPolicy:
         None without one (regulation).
     K_task : ndarray or None
         Clipped LQR: the discrete LQR gain in task coordinates.
+    softened : CondensedQP or None
+        With a hard deflection limit: the same QP with the limit soft, the fallback of a
+        step whose hard limit no move can meet.
     """
 
     backend: str
@@ -39,6 +42,7 @@ class MpcPolicy:
     model_plant: Plant
     observer_time_constant: float | None = None
     K_task: np.ndarray | None = None
+    softened: CondensedQP | None = None
     _compiled: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -93,6 +97,14 @@ class MpcPolicy:
             compiled = self._compiled["cvxpy"]
             return [CvxpySolver(compiled, "DAQP"), CvxpySolver(compiled, "CLARABEL")]
         raise ValueError(f"no QP solvers for backend {self.backend!r}")
+
+    def softened_chain(self) -> list:
+        """Solvers of the softened QP (empty without a hard deflection limit)."""
+        from .backends import ClarabelSolver, DaqpSolver
+
+        if self.softened is None:
+            return []
+        return [DaqpSolver(self.softened, warm=False), ClarabelSolver(self.softened)]
 
     def new_observer(self):
         """A fresh disturbance observer over every scenario model, or None."""

@@ -164,7 +164,19 @@ class DesignSpec(Spec):
     """Base of every design method: a name, a method, the function that runs it, its load-time checks."""
 
     name: Annotated[str, Field(min_length=1)]
-    """The design's name, unique in the problem."""
+    """The design's name, unique in the problem: printable text (no newline, tab or other control character)."""
+
+    @field_validator("name")
+    @classmethod
+    def _printable(cls, v: str) -> str:
+        import unicodedata
+
+        bad = [c for c in v if unicodedata.category(c) in ("Cc", "Cf", "Zl", "Zp")]
+        if bad:
+            raise ValueError(f"a name is one line of printable text; it has {repr(bad[0])}")
+        if not v.strip():
+            raise ValueError("a name needs a printable character")
+        return v
 
     design_function: ClassVar[str | Callable | None] = None
     """``"module:function"`` (relative to ``locodesign.designs``) or a callable ``(plant, spec, box) -> Design``."""

@@ -28,6 +28,8 @@ METRIC_LABELS = {
     "max_constraint_violation": ("QP row violation (rate N, deflection m)", ""),
     "recovered_steps": ("MPC steps recovered by a second solver", ""),
     "fallback_steps": ("MPC steps on the shifted plan", ""),
+    "softened_steps": ("MPC steps with the hard deflection limit softened", ""),
+    "deflection_excess": ("deflection limit exceeded by", "m"),
     "task_met": ("speed task met (1 = yes)", ""),
     "time_to_band": ("speed task: time to the band", "s"),
     "final_speed_error": ("speed task: final v1 - v_ref", "m/s"),
@@ -73,7 +75,7 @@ def markdown_table(header: list[str], rows: list[list[str]]) -> str:
 
 def metric_value(name: str, value: float | None) -> str:
     """A metric as the tables print it (counts as integers, the rest in 4 significant digits)."""
-    if name in ("rigid_body_modes", "recovered_steps", "fallback_steps", "task_met"):
+    if name in ("rigid_body_modes", "recovered_steps", "fallback_steps", "softened_steps", "task_met"):
         return "-" if value is None else str(int(value))
     return fmt(value, 4)
 
