@@ -28,7 +28,11 @@ from scipy.linalg import expm
 from .. import limits
 from .simulate import envelope_settling_time, final_value
 
-RESOLVED = 0.05          # sample step x fastest mode (rad): 20 samples per radian
+# Sample step x fastest mode (rad): 5 samples per radian.  The samples only have to find every
+# peak and every exit from the band (a sampled local maximum is within (h w)^2 / 8 = 0.5 % of the
+# true one, inside GRAZE); the values themselves are exact between samples.
+RESOLVED = 0.2
+MIN_SAMPLES = 1000
 DECAY = 12.0             # the metric horizon lets the slowest mode decay by e^12
 MAX_HORIZON_FACTOR = 200.0   # ... but at most this many times t_final (a nearly marginal mode)
 NEWTON_STEPS = 8
@@ -51,7 +55,7 @@ def metric_grid(spectral_abscissa: float, w_max: float, t_final: float, n_states
     sigma = spectral_abscissa
     T = t_final if not sigma < 0 else max(t_final, DECAY / -sigma)
     T = min(T, MAX_HORIZON_FACTOR * t_final)
-    h = min(T / 4000, RESOLVED / max(w_max, 1e-300))
+    h = min(T / MIN_SAMPLES, RESOLVED / max(w_max, 1e-300))
     cap = limits.metric_samples(n_states)
     h = max(h, T / (cap - 1))
     return T, h, min(int(math.ceil(T / h)), cap - 1) + 1
