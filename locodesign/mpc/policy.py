@@ -90,7 +90,9 @@ class MpcPolicy:
         if self.backend == "daqp":
             return [DaqpSolver(qp, warm=True), DaqpSolver(qp, warm=False), ClarabelSolver(qp)]
         if self.backend == "casadi":
-            return [CasadiSolver(qp), ClarabelSolver(qp)]
+            if "casadi" not in self._compiled:   # the conic Function keeps no state between calls: build once
+                self._compiled["casadi"] = CasadiSolver(qp)
+            return [self._compiled["casadi"], ClarabelSolver(qp)]
         if self.backend == "cvxpy":
             if "cvxpy" not in self._compiled:   # canonicalising is the slow part: once per design
                 self._compiled["cvxpy"] = CompiledCvxpy(qp)
