@@ -82,6 +82,66 @@ class Certificate:
 
 
 @dataclass(frozen=True, kw_only=True)
+class LinearController:
+    """A linear output-feedback controller on the plant's sensors.
+
+    ``y = C_y x`` (the sensors), ``xc' = A xc + B y``, ``u = C xc + D y``: for an
+    observer-based design xc is the estimate (of the full state, or of the relative
+    coordinates the sensors can see) and ``D = 0``; a static controller has no state
+    (``A`` is 0 x 0) and ``u = D y``.
+
+    Attributes
+    ----------
+    A, B, C, D : ndarray
+        The controller's state space (A: (nc, nc), B: (nc, p), C: (m, nc), D: (m, p)).
+    sensors : Sensors
+        What it measures (:class:`~locodesign.model.sensors.Sensors`).
+    kind : str
+        ``"observer"``, ``"full-order"`` (H2 / H-infinity synthesis) or ``"static"``.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    sensors: Any
+    kind: str = "observer"
+
+    def __post_init__(self):
+        for name in "ABCD":
+            object.__setattr__(self, name, readonly(np.asarray(getattr(self, name), dtype=float)))
+
+    @property
+    def order(self) -> int:
+        """Number of controller states."""
+        return self.A.shape[0]
+
+    def closed_loop(self, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+        """``(A_cl, F_rows)`` of plant and controller on ``[x; xc]``: ``[x; xc]' = A_cl [x; xc]`` and
+        the force ``u = F_rows [x; xc]``."""
+        Cy = self.sensors.C(plant)
+        A_cl = np.block([[plant.A + plant.B @ self.D @ Cy, plant.B @ self.C], [self.B @ Cy, self.A]])
+        return A_cl, np.hstack([self.D @ Cy, self.C])
+
+    def loop(self, plant: Plant) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(A_L, B_L, K_L)`` of the loop broken at the plant input, ``L(s) = K_L (sI - A_L)^-1 B_L``
+        (negative feedback, as ``u = -K x`` gives ``L = K (sI - A)^-1 B``)."""
+        Cy = self.sensors.C(plant)
+        n = plant.n_states
+        A_L = np.block([[plant.A, np.zeros((n, self.order))], [self.B @ Cy, self.A]])
+        B_L = np.vstack([plant.B, np.zeros((self.order, plant.n_inputs))])
+        return A_L, B_L, -np.hstack([self.D @ Cy, self.C])
+
+    def noise_inputs(self, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+        """``(G_n, G_w)``: how sensor noise ``n`` (y + n) and process forces ``w`` (one per unit)
+        enter ``[x; xc]`` of the closed loop."""
+        n = plant.n_states
+        G_n = np.vstack([plant.B @ self.D, self.B])
+        G_w = np.vstack([plant.force_input, np.zeros((self.order, plant.n_units))])
+        return G_n, G_w
+
+
+@dataclass(frozen=True, kw_only=True)
 class Design:
     """One controller for one plant.
 
@@ -107,6 +167,9 @@ class Design:
     dt : float or None
         Sample time of a sampled-data design (MPC): K then acts on the ZOH model and
         the modal table maps the discrete poles through ``s = log(z)/dt``.
+    output_feedback : LinearController or None
+        A design that measures only some outputs: its controller (K is then the
+        state feedback it approximates, or ``D C_y`` of a static one, for display).
     """
 
     name: str
@@ -120,6 +183,7 @@ class Design:
     details: Mapping[str, Any] = field(default_factory=dict)
     controller: Any = None
     dt: float | None = None
+    output_feedback: LinearController | None = None
 
     def __post_init__(self):
         object.__setattr__(self, "K", readonly(None if self.K is None else np.atleast_2d(self.K)))
@@ -128,17 +192,56 @@ class Design:
     def ok(self) -> bool:
         return self.status == "ok"
 
+    @property
+    def dynamic(self) -> bool:
+        """Whether the controller has states of its own (an observer, a full-order controller)."""
+        return self.output_feedback is not None and self.output_feedback.order > 0
+
+    @property
+    def measures(self) -> str:
+        """What the controller measures: "full state", or the sensors' names."""
+        return "full state" if self.output_feedback is None else ", ".join(self.output_feedback.sensors.measured)
+
     def closed_loop_A(self, plant: Plant | None = None) -> np.ndarray:
-        """``A - B K`` on ``plant`` (default: the design plant); ``A`` when K is None."""
+        """The closed loop's state matrix on ``plant`` (default: the design plant): ``A - B K``; with
+        an output-feedback controller, plant and controller on ``[x; xc]``; ``A`` when there is no gain."""
         plant = plant or self.plant
+        if self.output_feedback is not None:
+            return self.output_feedback.closed_loop(plant)[0]
         return np.asarray(plant.A) if self.K is None else plant.A - plant.B @ self.K
+
+    def force_rows(self, plant: Plant | None = None) -> np.ndarray | None:
+        """Rows R with the force ``u = R x_cl`` on the closed loop's state (None without feedback)."""
+        plant = plant or self.plant
+        if self.output_feedback is not None:
+            return self.output_feedback.closed_loop(plant)[1]
+        return None if self.K is None else -np.asarray(self.K)
+
+    def closed_loop_state(self, x) -> np.ndarray:
+        """A plant state as a closed-loop state: the controller's own states start at 0."""
+        extra = self.output_feedback.order if self.output_feedback is not None else 0
+        return np.concatenate([np.asarray(x, dtype=float), np.zeros(extra)])
+
+    def controller_system(self):
+        """The controller as a ``control.StateSpace`` from the measured outputs to the force
+        (``u = -K x`` as a static system from the state when the full state is measured)."""
+        import control
+
+        of = self.output_feedback
+        if of is None:
+            if self.K is None:
+                raise ValueError(f"{self.name} has no controller")
+            return control.ss([], [], [], -np.asarray(self.K), inputs=list(self.plant.state_names),
+                              outputs=list(self.plant.input_names))
+        return control.ss(of.A, of.B, of.C, of.D, inputs=list(of.sensors.measured),
+                          outputs=list(self.plant.input_names))
 
     def modal_table(self, plant: Plant | None = None):
         """The modal table of ``A - B K`` on ``plant`` (``A`` for the open loop);
         ``None`` for a design that is not ok or has no gain."""
         from .analysis.modal import matrix_modal_table, modal_table, rigid_modes, rigid_tolerance
 
-        if self.status != "ok" or (self.K is None and self.method != "open-loop"):
+        if self.status != "ok" or (self.K is None and self.method != "open-loop" and self.output_feedback is None):
             return None
         if self.dt is not None:
             Ad, Bd = (plant or self.plant).discretize(self.dt)
@@ -146,13 +249,34 @@ class Design:
             # A rigid-body mode of the sampled loop is an exact z = 1.
             return modal_table(np.linalg.eigvals(Acl_d), dt=self.dt, tol=rigid_tolerance((plant or self.plant).A),
                                rigid=rigid_modes(Acl_d - np.eye(len(Acl_d))))
-        return matrix_modal_table(self.closed_loop_A(plant))
+        table = matrix_modal_table(self.closed_loop_A(plant))
+        if self.dynamic:
+            from dataclasses import replace
+
+            table = replace(table, origin=_origins(self.closed_loop_A(plant), (plant or self.plant).n_states, table))
+        return table
 
     def closed_loop(self, output: str = "v1"):
         """The closed loop from a force disturbance on the powered units to ``output``,
-        as a ``control.StateSpace`` (for anything locodesign does not do itself)."""
+        as a ``control.StateSpace`` (for anything locodesign does not do itself); with a
+        dynamic controller its states come after the plant's."""
         from .model.plant import StateSpace
 
         p = self.plant
-        return StateSpace(self.closed_loop_A(), p.B, p.output_matrix(output), np.zeros((1, p.n_inputs)),
-                          None, p.state_names, p.input_names, (output,)).to_control()
+        A = self.closed_loop_A()
+        extra = A.shape[0] - p.n_states
+        B = np.vstack([p.B, np.zeros((extra, p.n_inputs))])
+        C = np.hstack([p.output_matrix(output), np.zeros((1, extra))])
+        names = p.state_names + tuple(f"xc{i + 1}" for i in range(extra))
+        return StateSpace(A, B, C, np.zeros((1, p.n_inputs)), None, names, p.input_names, (output,)).to_control()
+
+
+def _origins(A_cl: np.ndarray, n_plant: int, table) -> tuple[str, ...]:
+    """Per row of ``table``: "plant" or "controller", where the mode's eigenvector mostly lives."""
+    eig, V = np.linalg.eig(A_cl)
+    labels = []
+    for s in table.poles:
+        i = int(np.argmin(np.abs(eig - s)))
+        v = np.abs(V[:, i])
+        labels.append("plant" if np.linalg.norm(v[:n_plant]) >= np.linalg.norm(v[n_plant:]) else "controller")
+    return tuple(labels)

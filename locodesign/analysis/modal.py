@@ -91,6 +91,9 @@ class ModalTable:
     z : ndarray of complex or None
         The discrete poles the table came from, when ``dt`` was given.
     dt : float or None
+    origin : tuple of str or None
+        With a dynamic controller: ``"plant"`` or ``"controller"`` per row, where the
+        mode's eigenvector mostly lives.
     """
 
     poles: np.ndarray
@@ -99,6 +102,7 @@ class ModalTable:
     kind: tuple[str, ...]
     z: np.ndarray | None = None
     dt: float | None = None
+    origin: tuple[str, ...] | None = None
 
     def __post_init__(self):
         for name in ("poles", "damping", "frequency", "z"):
@@ -133,12 +137,16 @@ class ModalTable:
         return float(moving.min()) if len(moving) else float("nan")
 
     def rows(self) -> list[dict]:
-        """One dict per row: ``real, imag, damping, frequency, kind`` (JSON-ready)."""
-        return [
+        """One dict per row: ``real, imag, damping, frequency, kind`` (and ``origin`` with a
+        dynamic controller), JSON-ready."""
+        rows = [
             {"real": float(s.real), "imag": float(s.imag),
              "damping": None if np.isnan(d) else float(d), "frequency": float(w), "kind": k}
             for s, d, w, k in zip(self.poles, self.damping, self.frequency, self.kind)
         ]
+        for row, origin in zip(rows, self.origin or ()):
+            row["origin"] = origin
+        return rows
 
 
 def matrix_modal_table(A: np.ndarray) -> ModalTable:

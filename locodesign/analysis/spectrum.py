@@ -164,8 +164,10 @@ def match_poles(requested, achieved) -> np.ndarray:
 
 
 def relative_pole_error(requested, achieved) -> float:
-    """``max |p - a| / |p|`` over the matched pairs (absolute for a pole at 0)."""
+    """``max |p - a| / |p|`` over the matched pairs; absolute for a pole at 0 (or within roundoff of
+    it, below 1e-9 of the largest pole: a computed rigid-body mode is 1e-17, not 0)."""
     requested = np.asarray(requested, dtype=complex)
     matched = match_poles(requested, achieved)
-    scale = np.where(requested == 0, 1.0, np.abs(requested))
+    floor = 1e-9 * max(1.0, float(np.abs(requested).max(initial=0.0)))
+    scale = np.where(np.abs(requested) <= floor, 1.0, np.abs(requested))
     return float(np.max(np.abs(matched - requested) / scale))

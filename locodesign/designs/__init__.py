@@ -31,7 +31,9 @@ def design_function(spec):
 def run_design(plant: Plant, spec, box: Box | None = None) -> Design:
     """Run the design ``spec`` (a validated spec from :mod:`locodesign.problem`) on ``plant``.
 
-    The arguments come in the order of every design function, ``(plant, spec, box)``.
+    The arguments come in the order of every design function, ``(plant, spec, box)``.  A spec with
+    an ``observer`` (a state-feedback design on the plant's sensors) gets its observer here
+    (:func:`locodesign.designs.observers.with_observer`).
 
     Parameters
     ----------
@@ -46,4 +48,21 @@ def run_design(plant: Plant, spec, box: Box | None = None) -> Design:
     -------
     Design
     """
-    return design_function(spec)(plant, spec, box)
+    observer = getattr(spec, "observer", None)
+    if observer is None:
+        return design_function(spec)(plant, spec, box)
+    from dataclasses import replace
+
+    from .observers import with_observer
+
+    if plant.sensors is not None and not plant.sensors.sees_position(plant) and plant.n_units > 1:
+        # Sensors blind to the position: design in the coordinates they see, lift K = K_z T.
+        from ..model.sensors import RelativePlant
+
+        relative = RelativePlant(plant)
+        design = design_function(spec)(relative, spec, box)
+        design = replace(design, plant=plant, K=None if design.K is None else relative.lift(design.K),
+                         details=dict(design.details, designed_in="deflections and velocities"))
+    else:
+        design = design_function(spec)(plant, spec, box)
+    return with_observer(design, observer)

@@ -100,13 +100,32 @@ def parse_poles(values, n_states: int, n_inputs: int, key: str = "poles") -> np.
     return poles
 
 
+def state_weight(plant, value, key: str = "Q") -> np.ndarray:
+    """A state weight given on the full state, in the coordinates ``plant`` has.
+
+    On a :class:`~locodesign.model.sensors.RelativePlant` (position-blind sensors) the weight
+    must not weight the train's position (``Q r = 0``); it is then ``T^+' Q T^+`` on z.
+    """
+    full = getattr(plant, "full", None)
+    if full is None:
+        return weight_matrix(value, plant.n_states, key, positive=False)
+    Q = weight_matrix(value, full.n_states, key, positive=False)
+    r = np.asarray(full.rigid_direction)
+    if np.abs(Q @ r).max() > 1e-12 * max(1.0, np.abs(Q).max()):
+        raise ProblemError("weights the train's absolute position, which the sensors cannot see: weight "
+                           "deflections and velocities only (e.g. [[q, 0, -q, 0], [0, a, 0, 0], [-q, 0, q, 0], "
+                           "[0, 0, 0, b]] on the paper's train)", key=key)
+    return plant.T_pinv.T @ Q @ plant.T_pinv
+
+
 def lqr_weights(plant, spec) -> tuple[np.ndarray, np.ndarray]:
-    """``(Q, R)`` from a spec's ``Q``, ``R`` and ``output_weights`` (``w C_y' C_y`` per named output)."""
+    """``(Q, R)`` from a spec's ``Q``, ``R`` and ``output_weights`` (``w C_y' C_y`` per named output),
+    in the plant's coordinates (see :func:`state_weight`); default Q = I."""
     n, m = plant.n_states, plant.n_inputs
     output_weights = getattr(spec, "output_weights", None) or {}
     Q = np.eye(n) if spec.Q is None and not output_weights else np.zeros((n, n))
     if spec.Q is not None:
-        Q = weight_matrix(spec.Q, n, "Q", positive=False)
+        Q = state_weight(plant, spec.Q, "Q")
     for output, w in output_weights.items():
         C = plant.output_matrix(output)
         Q = Q + w * C.T @ C

@@ -76,6 +76,8 @@ class Plant:
         Viscous damping of each coupling, N s/m (0 in the paper).
     powered : tuple of int
         Indices of the units that apply a traction force (one input each).
+    sensors : Sensors or None
+        What the controllers may measure, with its noise (:mod:`.sensors`); None: the full state.
 
     Examples
     --------
@@ -90,6 +92,7 @@ class Plant:
     g: float = 9.8
     coupler_damping: tuple[float, ...] = ()
     powered: tuple[int, ...] = (0,)
+    sensors: "Sensors | None" = None
 
     def __post_init__(self):
         masses = tuple(float(m) for m in self.masses)
@@ -224,11 +227,20 @@ class Plant:
 
         ``"v1"`` is the engine velocity (the paper's output);
         ``"coupler_deflection"`` is ``x1 - x2``; ``"deflection<j>"`` is the
-        j-th coupler's ``x_j - x_{j+1}``; any state name (``"x2"``) is that state.
+        j-th coupler's ``x_j - x_{j+1}``; ``"coupler_force<j>"`` the force in it,
+        ``k_j (x_j - x_{j+1}) + c_j (v_j - v_{j+1})`` (N, tension positive: what a
+        draft-gear load cell measures); any state name (``"x2"``) is that state.
         """
         C = np.zeros((1, self.n_states))
         if output == "coupler_deflection" and self.n_units > 1:
             output = "deflection1"
+        if output.startswith("coupler_force") and output[13:].isdigit():
+            j = int(output[13:])
+            if not 1 <= j < self.n_units:
+                raise ProblemError(f"unknown output {output!r}: the train has {self.n_units - 1} couplings")
+            C[0, 2 * (j - 1)], C[0, 2 * j] = self.stiffness[j - 1], -self.stiffness[j - 1]
+            C[0, 2 * j - 1], C[0, 2 * j + 1] = self.coupler_damping[j - 1], -self.coupler_damping[j - 1]
+            return _readonly(C)
         if output.startswith("deflection") and output[10:].isdigit():
             j = int(output[10:])
             if not 1 <= j < self.n_units:
@@ -240,9 +252,36 @@ class Plant:
             C[0, self.state_names.index(output)] = 1.0
             return _readonly(C)
         raise ProblemError(
-            f"unknown output {output!r}; expected one of v1, coupler_deflection, deflection<j>, "
+            f"unknown output {output!r}; expected one of v1, coupler_deflection, deflection<j>, coupler_force<j>, "
             + ", ".join(self.state_names)
         )
+
+    def sensor_matrix(self, outputs) -> np.ndarray:
+        """Rows of the named outputs (see :meth:`output_matrix`): ``y = C x``, shape ``(len(outputs), n)``."""
+        return _readonly(np.vstack([self.output_matrix(o) for o in outputs]))
+
+    @cached_property
+    def rigid_direction(self) -> np.ndarray:
+        """The rigid-body mode: every position moved alike, ``A r = 0`` (unit length)."""
+        r = np.zeros(self.n_states)
+        r[0::2] = 1.0
+        return _readonly(r / np.linalg.norm(r))
+
+    @cached_property
+    def relative_coordinates(self) -> np.ndarray:
+        """``T`` with ``z = T x = [deflections, velocities]``: everything but the train's position.
+
+        ``T A = (T A T^+) T`` exactly (positions enter only through deflections), so z has a
+        closed model; a sensor or a gain that does not see the position factors through T.
+        """
+        return _readonly(np.vstack([self.deflection_matrix, np.eye(self.n_states)[1::2]]))
+
+    @cached_property
+    def force_input(self) -> np.ndarray:
+        """``E``: a force (N) on each unit, one column per unit (process noise, disturbances)."""
+        E = np.zeros((self.n_states, self.n_units))
+        E[1::2] = np.diag(1.0 / np.asarray(self.masses))
+        return _readonly(E)
 
     @cached_property
     def C(self) -> np.ndarray:

@@ -121,6 +121,8 @@ def problem_from_dict(data: dict, path: str | None = None) -> Problem:
         plant = spec.plant.build()
     except ProblemError as e:
         raise ProblemError(e.message, key=e.key or "plant") from None
+    if spec.sensors is not None:
+        plant = _with_sensors(plant, spec.sensors)
     box = spec.uncertainty.build() if spec.uncertainty else None
     _check_against_plant(spec, plant)
     _check_run_sizes(spec)
@@ -178,6 +180,19 @@ def closed_loop_work(spec, t_final: float) -> float:
     (multi-stage) MPC, its cost growing with the square of that size."""
     scenarios = 1 if not getattr(spec, "robust", False) else 5 if getattr(spec, "scenarios", "grid") == "vertices" else 9
     return t_final / spec.dt * (getattr(spec, "horizon", 1) * scenarios) ** 2
+
+
+def _with_sensors(plant: Plant, section) -> Plant:
+    """The plant with what its controllers measure; unknown outputs refused naming the key."""
+    from dataclasses import replace
+
+    sensors = section.build()
+    for i, name in enumerate(sensors.measured):
+        try:
+            plant.output_matrix(name)
+        except ProblemError as e:
+            raise ProblemError(e.message, key=f"sensors.measured[{i}]") from None
+    return replace(plant, sensors=sensors)
 
 
 def _check_against_plant(spec, plant: Plant) -> None:

@@ -118,6 +118,24 @@ class SimulationSpec(Spec):
     """A constant uphill grade (rise over run) in every MPC closed-loop run, unknown to every model."""
 
 
+class SensorsSpec(Spec):
+    """``[sensors]``: what the controllers measure (absent: the full state), and the noise."""
+
+    measured: list[Annotated[str, Field(min_length=1)]] = Field(min_length=1)
+    """Output names: v<i>, x<i>, deflection<j>, coupler_force<j> (tension positive, N)."""
+    sensor_noise: list[Positive] | None = None
+    """White-noise intensity of each measured output, unit^2 s; one per output (default 1e-4 each)."""
+    process_noise: Positive = 1.0
+    """White-noise intensity of a force on every unit, N^2 s."""
+
+    def build(self):
+        """The :class:`~locodesign.model.sensors.Sensors` of this section."""
+        from ..model.sensors import Sensors
+
+        return Sensors(tuple(self.measured), None if self.sensor_noise is None else tuple(self.sensor_noise),
+                       self.process_noise)
+
+
 class AxisSpec(Spec):
     """One axis of the ``[sweep]`` grid: ``{ min, max, n }``."""
 
@@ -214,7 +232,8 @@ def methods() -> tuple[str, ...]:
     return tuple(REGISTRY)
 
 
-SECTIONS = {"plant": PlantSpec, "uncertainty": UncertaintySpec, "simulation": SimulationSpec, "sweep": SweepSpec}
+SECTIONS = {"plant": PlantSpec, "uncertainty": UncertaintySpec, "simulation": SimulationSpec, "sweep": SweepSpec,
+            "sensors": SensorsSpec}
 """The sections of a problem file besides ``[[design]]``."""
 
 
@@ -226,8 +245,41 @@ def problem_model() -> type[Spec]:
     design = Annotated[union, Field(discriminator="method")]
     return create_model("ProblemSpec", __base__=Spec,
                         plant=(PlantSpec, PlantSpec()), uncertainty=(UncertaintySpec | None, None),
+                        sensors=(SensorsSpec | None, None),
                         design=(list[design], []), simulation=(SimulationSpec, SimulationSpec()),
                         sweep=(SweepSpec | None, None))
+
+
+class ObserverPolesSpec(Spec):
+    """``observer = { poles = [...] }``: an observer with these poles (one per estimated state)."""
+
+    poles: list[float | str] = Field(min_length=1)
+    """The observer's poles; complex ones as strings like ``"-2+1j"``, with their conjugates."""
+
+
+class ObserverKeys(Spec):
+    """The key of every state-feedback design that [sensors] may ask to estimate its state."""
+
+    observer: Literal["kalman"] | ObserverPolesSpec | None = None
+    """With [sensors]: ``"kalman"`` (the steady-state Kalman filter of the noise intensities) or
+    ``{ poles = [...] }``; the state feedback then acts on the estimate."""
+
+    def check_observer(self, plant: Plant, problem, where: str) -> None:
+        """With [sensors] a state-feedback design must say how it gets its state."""
+        if problem.sensors is None:
+            if self.observer is not None:
+                raise ProblemError("an observer needs [sensors] (what it measures)", key=f"{where}.observer")
+            return
+        if self.observer is None:
+            raise ProblemError(f"{self.method} feeds back the full state, which [sensors] measured = "
+                               f"{list(problem.sensors.measured)} does not give: say how it is estimated "
+                               '(observer = "kalman" or observer = { poles = [...] })', key=f"{where}.observer")
+        if isinstance(self.observer, ObserverPolesSpec):
+            from ..model.sensors import Coordinates
+
+            sensors = problem.sensors.build()
+            n = Coordinates.for_sensors(plant, sensors).T.shape[0]
+            parse_poles(self.observer.poles, n, len(sensors.measured), f"{where}.observer.poles")
 
 
 class RegionKeys(Spec):
@@ -284,7 +336,7 @@ class OutputFeedbackSpec(DesignSpec):
 
 
 @register
-class PlaceSpec(DesignSpec):
+class PlaceSpec(DesignSpec, ObserverKeys):
     """``place``: state feedback with the requested closed-loop poles."""
 
     method: Literal["place"]
@@ -296,10 +348,11 @@ class PlaceSpec(DesignSpec):
     def check(self, plant, problem, where):
         super().check(plant, problem, where)
         parse_poles(self.poles, plant.n_states, plant.n_inputs, f"{where}.poles")
+        self.check_observer(plant, problem, where)
 
 
 @register
-class RobustPlaceSpec(DesignSpec, RegionKeys):
+class RobustPlaceSpec(DesignSpec, RegionKeys, ObserverKeys):
     """``robust-place``: nominal poles chosen to maximise the worst decay rate over the box."""
 
     method: Literal["robust-place"]
@@ -323,6 +376,7 @@ class RobustPlaceSpec(DesignSpec, RegionKeys):
         if plant.n_states > MAX_STATES:
             raise ProblemError(f"robust-place is for plants with at most {MAX_STATES} states; this one has "
                                f"{plant.n_states}", key=f"{where}.method")
+        self.check_observer(plant, problem, where)
 
 
 def _check_weights(spec, plant: Plant, where: str, with_Q: bool = True) -> None:
@@ -332,7 +386,7 @@ def _check_weights(spec, plant: Plant, where: str, with_Q: bool = True) -> None:
 
 
 @register
-class LqrSpec(DesignSpec):
+class LqrSpec(DesignSpec, ObserverKeys):
     """``lqr``: minimise the integral of x'Qx + u'Ru, by the solver named."""
 
     method: Literal["lqr"]
@@ -352,10 +406,11 @@ class LqrSpec(DesignSpec):
         _check_weights(self, plant, where)
         for output in self.output_weights or {}:
             _check_output(plant, output, f"{where}.output_weights.{output}")
+        self.check_observer(plant, problem, where)
 
 
 @register
-class LmiRegionSpec(DesignSpec, RegionKeys):
+class LmiRegionSpec(DesignSpec, RegionKeys, ObserverKeys):
     """``lmi-region``: every closed-loop pole in the region, nominal or over the whole box."""
 
     method: Literal["lmi-region"]
@@ -368,8 +423,12 @@ class LmiRegionSpec(DesignSpec, RegionKeys):
     """Assemble the LMIs for Clarabel directly, or through CVXPY (the reference)."""
     design_function: ClassVar = "lmi:lmi_region"
 
+    def check(self, plant, problem, where):
+        super().check(plant, problem, where)
+        self.check_observer(plant, problem, where)
 
-class _PerformanceSpec(DesignSpec, RegionKeys):
+
+class _PerformanceSpec(DesignSpec, RegionKeys, ObserverKeys):
     Q: Matrix | None = None
     """State weight of the performance output (default I)."""
     R: Matrix = 1.0
@@ -382,6 +441,9 @@ class _PerformanceSpec(DesignSpec, RegionKeys):
     def check(self, plant, problem, where):
         super().check(plant, problem, where)
         _check_weights(self, plant, where)
+        if problem.sensors is not None and self.observer is None:
+            return   # with [sensors] and no observer: full-order output feedback by LMI
+        self.check_observer(plant, problem, where)
 
 
 @register

@@ -60,12 +60,7 @@ def disturbance_matrix(plant: Plant, where: str) -> np.ndarray:
     """B1: forces from the track on every unit ("track"), on the cars only ("car"), or on the engine."""
     n = plant.n_units
     units = {"track": range(n), "car": range(1, n), "engine": [0]}[where]
-    cols = []
-    for i in units:
-        col = np.zeros(plant.n_states)
-        col[2 * i + 1] = 1.0 / plant.masses[i]
-        cols.append(col)
-    return np.column_stack(cols)
+    return np.asarray(plant.force_input)[:, list(units)]
 
 
 def _to_design(spec, plant, box, result: LmiResult, region: Region, robust: bool, extra=None) -> Design:
