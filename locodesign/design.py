@@ -250,10 +250,11 @@ class Design:
             return modal_table(np.linalg.eigvals(Acl_d), dt=self.dt, tol=rigid_tolerance((plant or self.plant).A),
                                rigid=rigid_modes(Acl_d - np.eye(len(Acl_d))))
         table = matrix_modal_table(self.closed_loop_A(plant))
-        if self.dynamic:
+        observer = self.details.get("observer_poles") if self.dynamic and plant in (None, self.plant) else None
+        if observer is not None:
             from dataclasses import replace
 
-            table = replace(table, origin=_origins(self.closed_loop_A(plant), (plant or self.plant).n_states, table))
+            table = replace(table, origin=_origins(table, observer))
         return table
 
     def closed_loop(self, output: str = "v1"):
@@ -271,12 +272,11 @@ class Design:
         return StateSpace(A, B, C, np.zeros((1, p.n_inputs)), None, names, p.input_names, (output,)).to_control()
 
 
-def _origins(A_cl: np.ndarray, n_plant: int, table) -> tuple[str, ...]:
-    """Per row of ``table``: "plant" or "controller", where the mode's eigenvector mostly lives."""
-    eig, V = np.linalg.eig(A_cl)
-    labels = []
-    for s in table.poles:
-        i = int(np.argmin(np.abs(eig - s)))
-        v = np.abs(V[:, i])
-        labels.append("plant" if np.linalg.norm(v[:n_plant]) >= np.linalg.norm(v[n_plant:]) else "controller")
-    return tuple(labels)
+def _origins(table, observer_poles) -> tuple[str, ...]:
+    """Per row of ``table``: "controller" for the observer's poles, "plant" for the others (the
+    state feedback's): by the separation principle the closed loop's poles are exactly those two sets."""
+    from scipy.optimize import linear_sum_assignment
+
+    observer_poles = np.asarray(observer_poles, dtype=complex)
+    rows, _ = linear_sum_assignment(np.abs(np.asarray(table.poles)[:, None] - observer_poles[None, :]))
+    return tuple("controller" if i in set(rows.tolist()) else "plant" for i in range(len(table.poles)))

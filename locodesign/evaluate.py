@@ -146,7 +146,11 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     metrics.update(spectral_abscissa=modal.spectral_abscissa, min_damping=modal.min_damping,
                    rigid_body_modes=float(modal.rigid_body_modes))
     # A sampled-data design's gain acts on the ZOH model: no continuous loop to break.
-    margins = loop_margins(plant.A, plant.B, design.K) if design.K is not None and design.dt is None else None
+    margins = None
+    if design.output_feedback is not None:
+        margins = loop_margins(*design.output_feedback.loop(plant))
+    elif design.K is not None and design.dt is None:
+        margins = loop_margins(plant.A, plant.B, design.K)
     if margins is not None:
         metrics.update(gain_margin_db=margins.gain_margin_db, phase_margin_deg=margins.phase_margin_deg)
     freq = locus = None
@@ -159,10 +163,15 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:
+    """A response of the plant's states (the first ``n`` columns of X; a dynamic controller's own
+    states follow them) with the force it applies: ``-K x`` or, given, ``F``."""
+    n = plant.n_states
+    X = np.asarray(X)
     if F is None:
-        F = np.zeros((len(t), plant.n_inputs)) if K is None else -X @ np.asarray(K).T
-    return Response(t, X, F, X @ plant.C[0], X @ (plant.deflection_matrix[0] if plant.n_units > 1 else
-                                                  np.zeros(plant.n_states)))
+        F = np.zeros((len(t), plant.n_inputs)) if K is None else -X[:, :n] @ np.asarray(K).T
+    x = X[:, :n]
+    return Response(t, x, F, x @ plant.C[0], x @ (plant.deflection_matrix[0] if plant.n_units > 1 else
+                                                  np.zeros(n)))
 
 
 def _plot_grid(A, t_final, dt):
@@ -177,36 +186,76 @@ def _plot_grid(A, t_final, dt):
 
 
 def _linear_responses(design, plant, x0, t_final, band, dt, modal):
-    K = design.K
+    """Responses and metrics of a linear controller: a state feedback or an output-feedback
+    controller (a dynamic one adds its states to the closed loop, which start at 0)."""
     A = design.closed_loop_A(plant)
+    R = design.force_rows(plant)                    # the force u = R x_cl
+    N = A.shape[0]
     t, h = _plot_grid(A, t_final, dt)
     Phi = expm(A * h)
-    B0 = plant.B[:, 0]
+    B0 = design.closed_loop_state(plant.B[:, 0])
     impulse = propagate(Phi, B0, len(t))
-    initial = propagate(Phi, x0, len(t))
+    initial = propagate(Phi, design.closed_loop_state(x0), len(t))
     # Unit force step on the engine: x' = A x + B0, from rest, by the augmented exponential.
-    aug = np.zeros((plant.n_states + 1, plant.n_states + 1))
+    aug = np.zeros((N + 1, N + 1))
     aug[:-1, :-1] = A
     aug[:-1, -1] = B0
-    step = propagate(expm(aug * h), np.r_[np.zeros(plant.n_states), 1.0], len(t))[:, :-1]
-    responses = {name: _response(plant, K, t, X) for name, X in
+    step = propagate(expm(aug * h), np.r_[np.zeros(N), 1.0], len(t))[:, :-1]
+    force = (lambda X: np.zeros((len(t), plant.n_inputs))) if R is None else (lambda X: X @ R.T)
+    responses = {name: _response(plant, None, t, X, force(X)) for name, X in
                  (("impulse", impulse), ("step", step), ("initial", initial))}
 
     # Metrics: the one batched implementation the sweep uses too, here for one closed loop.
     w = modal.frequency[modal.moving]
     sa, w_max = np.array([modal.spectral_abscissa]), np.array([w.max() if len(w) else 1.0])
+    pad = np.zeros((1, N - plant.n_states))
+    C_v1 = np.hstack([plant.C, pad])[0]
+    deflections = np.hstack([plant.deflection_matrix, np.zeros((len(plant.deflection_matrix), N - plant.n_states))])
     metrics = {name: float(v[0]) for name, v in impulse_metrics(
-        A[None], B0, plant.C[0], plant.deflection_matrix, K, t_final, band, rigid_tolerance(A), sa, w_max).items()}
-    if K is None:
+        A[None], B0, C_v1, deflections, R, t_final, band, rigid_tolerance(A), sa, w_max).items()}
+    if R is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
     elif np.isfinite(metrics["metric_step_s"]):
-        T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, plant.n_states)
+        T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
         Xm = sample(A[None], B0, hm, n_m)[:, 0]
-        Md = quadratic_integrals(A, K.T @ K, hm)
+        Md = quadratic_integrals(A, R.T @ R, hm)
         metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
     else:
         metrics["control_energy"] = float("inf")
+    if design.output_feedback is not None:
+        metrics.update(noise_rms(design, plant))
     return responses, metrics
+
+
+def noise_rms(design, plant: Plant) -> dict[str, float]:
+    """RMS of the force (every powered unit: the largest) and of the first coupler's deflection
+    caused by the sensor noise, in steady state: ``A_cl X + X A_cl' + G V G' = 0``.
+
+    The closed loop is taken in the coordinates that exclude the train's position when the
+    controller does not see it (the noise makes the position a random walk, which neither the
+    force nor the deflection feels); a closed loop that is not stable there has no steady state (inf).
+    """
+    from scipy.linalg import solve_continuous_lyapunov
+
+    of = design.output_feedback
+    sensors = of.sensors
+    A_cl, R = of.closed_loop(plant)
+    G_n, _ = of.noise_inputs(plant)
+    n, nc = plant.n_states, of.order
+    defl = np.hstack([plant.deflection_matrix[:1], np.zeros((min(1, plant.n_units - 1), nc))])
+    if not sensors.sees_position(plant) and plant.n_units > 1:
+        T = np.asarray(plant.relative_coordinates)
+        S = np.block([[T, np.zeros((T.shape[0], nc))], [np.zeros((nc, n)), np.eye(nc)]])
+        S_pinv = np.linalg.pinv(S)
+        A_cl, G_n, R, defl = S @ A_cl @ S_pinv, S @ G_n, R @ S_pinv, defl @ S_pinv
+    inf = {"noise_rms_force": float("inf"), "noise_rms_deflection": float("inf")}
+    if not np.all(np.linalg.eigvals(A_cl).real < 0):
+        return inf
+    X = solve_continuous_lyapunov(A_cl, -G_n @ sensors.V @ G_n.T)
+    X = 0.5 * (X + X.T)
+    force = float(np.sqrt(max(0.0, np.diag(R @ X @ R.T).max())))
+    deflection = float(np.sqrt(max(0.0, (defl @ X @ defl.T)[0, 0]))) if len(defl) else 0.0
+    return {"noise_rms_force": force, "noise_rms_deflection": deflection}
 
 
 def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=None):
@@ -421,12 +470,17 @@ def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> S
 
 def _frequency_data(design, plant):
     A = design.closed_loop_A(plant)
+    extra = A.shape[0] - plant.n_states
     omega = default_omega(plant.A, 600)
-    B0 = plant.B[:, :1]
-    to_v1 = frequency_response(A, B0, plant.C, omega)[:, 0, 0]
-    to_def = (frequency_response(A, B0, plant.deflection_matrix[:1], omega)[:, 0, 0] if plant.n_units > 1
+    B0 = np.vstack([plant.B[:, :1], np.zeros((extra, 1))])
+    pad = lambda C: np.hstack([C, np.zeros((C.shape[0], extra))])
+    to_v1 = frequency_response(A, B0, pad(plant.C), omega)[:, 0, 0]
+    to_def = (frequency_response(A, B0, pad(plant.deflection_matrix[:1]), omega)[:, 0, 0] if plant.n_units > 1
               else np.zeros_like(to_v1))
     loop = None
-    if design.K is not None and plant.n_inputs == 1:
+    if design.output_feedback is not None and plant.n_inputs == 1:
+        A_L, B_L, K_L = design.output_feedback.loop(plant)
+        loop = frequency_response(A_L, B_L, K_L, omega)[:, 0, 0]
+    elif design.K is not None and plant.n_inputs == 1:
         loop = frequency_response(plant.A, plant.B, design.K, omega)[:, 0, 0]
     return FrequencyData(readonly(omega), readonly(to_v1), readonly(to_def), readonly(loop))

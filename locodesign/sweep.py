@@ -143,6 +143,42 @@ def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=Non
     return dict(zip(MODAL_METRICS, values))
 
 
+# -- output-feedback controllers: the closed loop of plant and controller at every point ---------
+def needs_closed_loop(design) -> bool:
+    """Whether a design's closed loop is more than ``A(mu, k) - B K`` with a fixed K: a dynamic
+    controller, or sensors that depend on k (a coupler force)."""
+    of = design.output_feedback
+    return of is not None and (of.order > 0 or any(m.startswith("coupler_force") for m in of.sensors.measured))
+
+
+def closed_loops(design, plant, mus, ks) -> tuple[np.ndarray, np.ndarray]:
+    """``(A_cl, R)`` at every point: closed-loop matrices (g, N, N) and force rows (g, m, N)."""
+    of = design.output_feedback
+    pairs = [of.closed_loop(plant.with_parameters(mu=m, k=k)) for m, k in zip(mus, ks)]
+    return np.array([a for a, _ in pairs]), np.array([r for _, r in pairs])
+
+
+def closed_loop_metrics(design, plant, mus, ks, region, responses, band, t_final) -> dict:
+    """Modal (and response) metrics of an output-feedback design at the points (mus[i], ks[i])."""
+    from .analysis.metrics import impulse_metrics
+
+    mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
+    A, R = closed_loops(design, plant, mus, ks)
+    roots = np.linalg.eigvals(A)
+    tol = rigid_tolerance(plant.A)
+    out = dict(zip(MODAL_METRICS, _modal_from_roots(roots, tol, region)))
+    if responses:
+        moving = np.abs(roots) >= tol
+        sa = np.where(moving, roots.real, -np.inf).max(axis=1)
+        w = np.where(moving, np.abs(roots), 0.0).max(axis=1)
+        N, n = A.shape[1], plant.n_states
+        pad = lambda C: np.hstack([C, np.zeros((C.shape[0], N - n))])
+        x0 = design.closed_loop_state(plant.B[:, 0])
+        values = impulse_metrics(A, x0, pad(plant.C)[0], pad(plant.deflection_matrix), R, t_final, band, tol, sa, w)
+        out.update({m: values[m] for m in RESPONSE_METRICS})
+    return out
+
+
 # -- response metrics, batched ------------------------------------------------------------------
 def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
     """Settling times, peak deflection and peak force of the impulse response at each point.
@@ -241,6 +277,10 @@ def evaluate_chunk(problem, name: str, token: str, mus, ks, responses: bool = Tr
                 "failures": [(i, f"design {design.status}: {design.message}") for i in range(len(mus))]}
     if design.controller is not None:
         return _mpc_chunk(problem, design, mus, ks, region)
+    if needs_closed_loop(design):
+        sim = problem.simulation
+        return {"metrics": closed_loop_metrics(design, problem.plant, mus, ks, region, responses, sim.settling_band,
+                                               sim.t_final), "failures": []}
     K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
     out = modal_metrics_points(problem.plant, K, mus, ks, region)
     if responses:
@@ -422,6 +462,16 @@ def _vectorised(problem, name, token, mus, ks, samples, responses):
     spec, design = _design_in_process(problem, name, token)
     K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if design.K is None else design.K
     region = _region_of(spec)
+    if needs_closed_loop(design):
+        M, Kk = np.meshgrid(mus, ks, indexing="ij")
+        sim = problem.simulation
+        values = closed_loop_metrics(design, problem.plant, M.ravel(), Kk.ravel(), region, responses,
+                                     sim.settling_band, sim.t_final)
+        grid = {m: v.reshape(len(mus), len(ks)) for m, v in values.items()}
+        samp = {}
+        if samples is not None:
+            samp = evaluate_chunk(problem, name, token, samples[:, 0], samples[:, 1], responses)["metrics"]
+        return grid, samp
     grid = modal_metrics_grid(problem.plant, K, mus, ks, region)
     if responses:
         M, Kk = np.meshgrid(mus, ks, indexing="ij")
@@ -545,11 +595,15 @@ def robustness_summary(problem, evaluations) -> list[dict]:
     rows = []
     for ev in evaluations:
         d = ev.design
-        if d is None or d.status != "ok" or (d.K is None and d.method != "open-loop"):
+        if d is None or d.status != "ok" or (d.K is None and d.method != "open-loop" and d.output_feedback is None):
             continue
         K = np.zeros((problem.plant.n_inputs, problem.plant.n_states)) if d.K is None else d.K
         region = _region_of(problem.design_spec(d.name))
-        if d.dt is None:
+        if needs_closed_loop(d):
+            M, Kk = np.meshgrid(mus, ks, indexing="ij")
+            values = closed_loop_metrics(d, problem.plant, M.ravel(), Kk.ravel(), region, False, 0.02, 1.0)
+            grid = {m: v.reshape(len(mus), len(ks)) for m, v in values.items()}
+        elif d.dt is None:
             grid = modal_metrics_grid(problem.plant, K, mus, ks, region)
         else:
             M, Kk = np.meshgrid(mus, ks, indexing="ij")

@@ -148,24 +148,29 @@ def peaks(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray, offsets
     From the best sample, Newton's method on ``d/dt r'x = r' A x = 0`` inside the two sample
     intervals around it; the refined value is kept only where it is the same peak (same sign)
     and not below the best sample.  ``offsets`` (g,): one per plant (the final value), with one row.
-    ``Y`` (n, g, rows): the sampled outputs ``X @ rows'`` when the caller has them already.
+    ``rows`` (q, N), or (g, q, N) where every plant has its own (a sensor that depends on k).
+    ``Y`` (n, g, q): the sampled outputs when the caller has them already.
     """
     g = A.shape[0]
     h = t[1] - t[0]
     cols = np.arange(g)
     offsets = np.zeros(g) if offsets is None else np.asarray(offsets, dtype=float)
     best = np.zeros(g)
-    rows = np.atleast_2d(rows)
-    Y = X @ rows.T if Y is None else Y
-    for q, r in enumerate(rows):
+    per_plant = np.ndim(rows) == 3
+    rows = np.asarray(rows, dtype=float) if per_plant else np.atleast_2d(rows)
+    if Y is None:
+        Y = np.einsum("tgn,gqn->tgq", X, rows) if per_plant else X @ rows.T
+    for q in range(rows.shape[-2]):
+        r = rows[:, q] if per_plant else rows[q]
+        dot = (lambda v: np.einsum("gn,gn->g", v, r)) if per_plant else (lambda v: v @ r)
         e = Y[:, :, q] - offsets[None, :] if np.any(offsets) else Y[:, :, q]   # (n, g)
         i = np.argmax(np.abs(e), axis=0)
         sampled = np.abs(e[i, cols])
         sign = np.sign(e[i, cols])
         start = np.maximum(i - 1, 0)
         span = (np.minimum(i + 1, len(t) - 1) - start) * h
-        s = _newton(A, X[start, cols], (i - start) * h, 0.0, span, lambda x, ax, a2x: (ax @ r, a2x @ r))
-        value = _states(A, X[start, cols], s) @ r - offsets
+        s = _newton(A, X[start, cols], (i - start) * h, 0.0, span, lambda x, ax, a2x: (dot(ax), dot(a2x)))
+        value = dot(_states(A, X[start, cols], s)) - offsets
         best = np.maximum(best, np.where((np.sign(value) == sign) & (np.abs(value) >= sampled),
                                          np.abs(value), sampled))
     return best
@@ -255,8 +260,9 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
         Initial state (the impulse: ``B`` of the engine).
     C_v1 : ndarray, (n,)
     deflection_rows : ndarray, (N - 1, n)
-    force_rows : ndarray or None, (m, n)
-        Rows of ``K`` (the force is ``-K x``); None or empty for no feedback (peak force 0).
+    force_rows : ndarray or None, (m, n) or (g, m, n)
+        Rows R of the force ``u = R x`` (``-K`` of a state feedback), one set for all plants or
+        one per plant; None or empty for no feedback (peak force 0).
     t_final, band, tol : float
         Responses' length (s), settling band (fraction of the peak), rigid-body tolerance.
     spectral_abscissa, w_max : ndarray, (g,)
@@ -285,8 +291,9 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
     coarse = h * w_max[idx] > RESOLVED
     labels = [("v1", C_v1)] + ([("deflection", deflection_rows[0])] if len(deflection_rows) else [])
     watched = np.vstack([c for _, c in labels])
-    has_force = force_rows is not None and len(force_rows)
-    rows = np.vstack([watched, deflection_rows] + ([np.atleast_2d(force_rows)] if has_force else []))
+    has_force = force_rows is not None and np.size(force_rows)
+    per_plant = has_force and np.ndim(force_rows) == 3
+    rows = np.vstack([watched, deflection_rows] + ([np.atleast_2d(force_rows)] if has_force and not per_plant else []))
     Y = X @ rows.T                                               # every output sampled once: (n, g, rows)
     finals = _finals(As, x0, watched, tol)                       # (g, outputs)
     for q, (label, c) in enumerate(labels):
@@ -295,7 +302,10 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
         out["settling_time_deflection"][idx] = 0.0
     n_w, n_d = len(watched), len(deflection_rows)
     out["peak_deflection"][idx] = peaks(As, t, X, deflection_rows, Y=Y[:, :, n_w:n_w + n_d]) if n_d else 0.0
-    out["peak_force"][idx] = peaks(As, t, X, force_rows, Y=Y[:, :, n_w + n_d:]) if has_force else 0.0
+    if per_plant:
+        out["peak_force"][idx] = peaks(As, t, X, np.asarray(force_rows)[idx])
+    else:
+        out["peak_force"][idx] = peaks(As, t, X, force_rows, Y=Y[:, :, n_w + n_d:]) if has_force else 0.0
     out["metric_horizon_s"][idx] = T
     out["metric_step_s"][idx] = h
     return out

@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from ..design import Certificate, Design, SolverInfo
+from ..design import Certificate, Design, LinearController, SolverInfo
 from ..errors import ProblemError
 from ..analysis.spectrum import match_poles, relative_pole_error
 from ..analysis.modal import matrix_modal_table, rigid_tolerance
@@ -104,7 +104,23 @@ def output_feedback(plant: Plant, spec, box=None) -> Design:
                            "closed-loop eigenvalues in numpy; no gain in [0.5 g, 1.5 g] (2001 points) is "
                            "better damped than g by more than the tolerance")
     return Design(name=spec.name, method=spec.method, plant=plant, K=K, solver=solver, certificate=cert,
-                  details=details)
+                  details=details, output_feedback=_static_controller(plant, spec.output, gain))
+
+
+def _static_controller(plant: Plant, output: str, gain: float) -> LinearController:
+    """``u = -gain y`` as the output-feedback controller it is (measuring one output); its noise is
+    that of [sensors] where the output is measured there, else 1e-4."""
+    from ..model.sensors import Sensors
+
+    sensors = plant.sensors
+    if sensors is not None and output in sensors.measured:
+        noise = sensors.sensor_noise[sensors.measured.index(output)]
+        own = Sensors((output,), (noise,), sensors.process_noise)
+    else:
+        own = Sensors((output,))
+    D = -gain * np.ones((plant.n_inputs, 1))
+    return LinearController(A=np.zeros((0, 0)), B=np.zeros((0, 1)), C=np.zeros((plant.n_inputs, 0)), D=D,
+                            sensors=own, kind="static")
 
 
 def place(plant: Plant, spec, box=None) -> Design:

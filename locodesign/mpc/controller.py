@@ -81,7 +81,9 @@ class MpcController:
 
     def step(self, x) -> StepResult:
         qp = self.qp
-        d = None if self.observer is None else self.observer.update(x)
+        d = None
+        if self.observer is not None:   # with sensors, x becomes the estimate
+            x, d = self.observer.update(x)
         theta = qp.theta(x, self.F_prev, d)
         g = qp.G @ theta
         lba, uba = qp.bounds(theta)
@@ -164,7 +166,10 @@ class ClippedLqrController:
         p = self.policy
         task = p.task
         start = time.perf_counter()
-        d = None if self.observer is None else self.observer.update(x)[0]
+        d = None
+        if self.observer is not None:
+            x, ds = self.observer.update(x)
+            d = None if ds is None else ds[0]
         e = task.T @ np.asarray(x, dtype=float) - task.z_ss(d)
         F = np.clip(task.F_ss(d) - p.K_task @ e, p.settings.F_min, p.settings.F_max)
         elapsed = time.perf_counter() - start

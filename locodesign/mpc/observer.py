@@ -46,8 +46,8 @@ class DisturbanceObserver:
         self._last = None      # (z, F) of the previous sample, once a force was applied there
         self._z = None
 
-    def update(self, x) -> np.ndarray:
-        """Take the state measured now; returns the estimates, one row per scenario (N each)."""
+    def update(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """Take the state measured now; returns it with the estimates, one row per scenario (N each)."""
         z = self.T @ np.asarray(x, dtype=float)
         if self._last is not None:
             z_prev, F_prev = self._last
@@ -55,8 +55,86 @@ class DisturbanceObserver:
                 reading = Ed_pinv @ (z - Ad @ z_prev - Bd @ F_prev)
                 self.estimate[j] += self.gain * (reading - self.estimate[j])
         self._z = z
-        return self.estimate
+        return np.asarray(x, dtype=float), self.estimate
 
     def applied(self, F) -> None:
         """The force applied from the sample of the last :meth:`update` to the next one."""
         self._last = (self._z, np.asarray(F, dtype=float))
+
+
+class KalmanEstimator:
+    """The state (and the disturbance) of MPC from the plant's sensors: a steady-state Kalman filter
+    per scenario model (mutable run state).
+
+    The filter runs on the task coordinates ``z = T x`` augmented with the disturbance of
+    offset-free tracking, ``xi = [z; d]``, ``xi+ = [[Ad, Ed D], [0, I]] xi + [Bd; 0] F``,
+    ``y = C_y T^+ z + noise``.  With sensors, the disturbance has one component per measured
+    output (Pannocchia & Rawlings 2003: as many as the measurements keeps the model detectable
+    and the measured outputs offset-free): the first is a uniform pull on the train (a force on
+    every unit in proportion to its mass, N in all: a grade, a wrong mu), the next ones a force
+    on the engine, on the second unit, ...  Noise: the process noise ``q`` on every unit, a random
+    walk of the disturbance (``q`` per second), the sensor noise ``V``, sampled at ``dt``.
+    The estimate starts at zero (the controller does not know where the plant starts).
+    """
+
+    def __init__(self, policy, sensors):
+        from scipy.linalg import solve_discrete_are
+
+        plant = policy.model_plant
+        dt = policy.dt
+        task = policy.task
+        self.T_pinv = np.linalg.pinv(task.T)
+        C_y = sensors.C(plant)
+        Cz = C_y @ self.T_pinv
+        n_z, p = task.T.shape[0], C_y.shape[0]
+        offset_free = policy.observer_time_constant is not None and task.n_disturbances > 0
+        self.basis = disturbance_basis(plant, p) if offset_free else np.zeros((plant.n_units, 0))
+        nd = self.basis.shape[1]
+        self.filters = []
+        for pc in policy.pieces:
+            Ed = pc.Ed @ self.basis if nd else np.zeros((n_z, 0))
+            Phi = np.block([[pc.Ad, Ed], [np.zeros((nd, n_z)), np.eye(nd)]])
+            Gamma = np.vstack([pc.Bd, np.zeros((nd, pc.Bd.shape[1]))])
+            Ca = np.hstack([Cz, np.zeros((p, nd))])
+            E_z = task.T @ plant.force_input
+            W = dt * sensors.process_noise * np.block([[E_z @ E_z.T, np.zeros((n_z, nd))],
+                                                       [np.zeros((nd, n_z)), np.eye(nd)]])
+            V = sensors.V / dt
+            P = solve_discrete_are(Phi.T, Ca.T, W + 1e-12 * np.eye(len(W)), V)
+            L = P @ Ca.T @ np.linalg.inv(Ca @ P @ Ca.T + V)
+            self.filters.append((Phi, Gamma, Ca, L))
+        self.C_y = C_y
+        self.n_z, self.nd = n_z, nd
+        self.reset()
+
+    def reset(self) -> None:
+        self.predicted = [np.zeros(self.n_z + self.nd) for _ in self.filters]
+        self._current = None
+
+    def update(self, x) -> tuple[np.ndarray, np.ndarray | None]:
+        """Take the sensors' reading of the plant now; returns the state estimate (nominal model, as a
+        full state) and each scenario's disturbance estimate (one force per unit)."""
+        y = self.C_y @ np.asarray(x, dtype=float)
+        self._current = []
+        for (Phi, Gamma, Ca, L), xi in zip(self.filters, self.predicted):
+            self._current.append(xi + L @ (y - Ca @ xi))
+        z = self._current[0][: self.n_z]
+        d = np.array([self.basis @ xi[self.n_z:] for xi in self._current]) if self.nd else None
+        return self.T_pinv @ z, d
+
+    def applied(self, F) -> None:
+        """The force applied from now to the next sample: predict every filter one step."""
+        F = np.asarray(F, dtype=float)
+        self.predicted = [Phi @ xi + Gamma @ F for (Phi, Gamma, _, _), xi in zip(self.filters, self._current)]
+
+
+def disturbance_basis(plant, count: int) -> np.ndarray:
+    """``count`` disturbance directions (columns: a force on each unit, N): a pull on the whole train in
+    proportion to the masses, then a force on the engine, on the second unit, ... (see KalmanEstimator)."""
+    masses = np.asarray(plant.masses)
+    columns = [masses / masses.sum()]
+    for i in range(min(count, plant.n_units + 1) - 1):
+        e = np.zeros(plant.n_units)
+        e[i] = 1.0
+        columns.append(e)
+    return np.column_stack(columns[:count])

@@ -109,7 +109,12 @@ class MpcPolicy:
         return [DaqpSolver(self.softened, warm=False), ClarabelSolver(self.softened)]
 
     def new_observer(self):
-        """A fresh disturbance observer over every scenario model, or None."""
+        """A fresh estimator: a Kalman filter per scenario model from the plant's sensors; without
+        sensors the disturbance observer of offset-free tracking (the state is measured), or None."""
+        if self.model_plant.sensors is not None:
+            from .observer import KalmanEstimator
+
+            return KalmanEstimator(self, self.model_plant.sensors)
         if self.observer_time_constant is None or not self.task.n_disturbances:
             return None
         from .observer import DisturbanceObserver

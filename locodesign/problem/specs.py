@@ -516,6 +516,14 @@ class MpcSpec(DesignSpec):
             raise ProblemError("with v_ref the cost is set by velocity_weight and deflection_weight, not Q",
                                key=f"{where}.Q")
         _check_weights(self, plant, where)
+        if problem.sensors is not None and self.v_ref is None:
+            from ..model.sensors import Sensors
+
+            sensors = Sensors(tuple(problem.sensors.measured))
+            if not sensors.sees_position(plant):
+                raise ProblemError(f"MPC regulation to rest feeds back every position, which [sensors] measured = "
+                                   f"{list(problem.sensors.measured)} cannot see: measure a position (x1) or give "
+                                   "the speed task (v_ref)", key=f"{where}.v_ref")
         if self.robust and self.backend == "clipped-lqr":
             raise ProblemError("clipped LQR has no scenarios: robust = true needs a QP backend (daqp, casadi, "
                                "cvxpy)", key=f"{where}.robust")

@@ -13,7 +13,8 @@ import re
 from pathlib import Path
 
 from ..model.plant import Plant
-from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_rows)
+from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_header,
+                     modal_rows)
 from .text import markdown_text
 
 
@@ -32,7 +33,7 @@ def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
     """The comparison table: a header and one row per metric, one column per design."""
     names = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in evaluations)]
     header = ["metric"] + [markdown_text(ev.name) for ev in evaluations]
-    rows = []
+    rows = [["measures"] + [markdown_text(ev.design.measures) if ev.design is not None else "-" for ev in evaluations]]
     for m in names:
         label, unit = METRIC_LABELS[m]
         rows.append([f"{label}" + (f" ({unit})" if unit else "")] +
@@ -87,7 +88,7 @@ def markdown_body(result, extra_sections: list[str] = ()) -> str:
                     + (f", {s.solve_time * 1e3:.3g} ms" if s.solve_time else ""), ""]
         out += [f"Certificate: {markdown_text(certificate_text(ev.design))}", ""]
         if ev.modal is not None:
-            out += [markdown_table(MODAL_HEADER, modal_rows(ev.modal)), ""]
+            out += [markdown_table(modal_header(ev.modal), modal_rows(ev.modal)), ""]
     out += list(extra_sections)
     return "\n".join(out)
 

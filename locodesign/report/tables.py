@@ -26,6 +26,8 @@ METRIC_LABELS = {
     "rigid_body_modes": ("rigid-body modes", ""),
     "max_force_violation": ("force limit exceeded by", "N"),
     "max_constraint_violation": ("QP row violation (rate N, deflection m)", ""),
+    "noise_rms_force": ("RMS force from the sensor noise", "N"),
+    "noise_rms_deflection": ("RMS deflection from the sensor noise", "m"),
     "recovered_steps": ("MPC steps recovered by a second solver", ""),
     "fallback_steps": ("MPC steps on the shifted plan", ""),
     "softened_steps": ("MPC steps with the hard deflection limit softened", ""),
@@ -54,15 +56,24 @@ def eigenvalue_text(s: complex, digits: int = 3) -> str:
 
 
 def modal_rows(table: ModalTable, digits: int = 3) -> list[list[str]]:
-    """Rows ``[eigenvalue, damping, frequency, kind]`` as strings."""
+    """Rows ``[eigenvalue, damping, frequency, kind]`` as strings (``+ [origin]`` with a dynamic
+    controller: whether the mode is the plant's or the controller's)."""
     rows = []
-    for s, z, w, kind in zip(table.poles, table.damping, table.frequency, table.kind):
-        rows.append([eigenvalue_text(complex(s), digits), "-" if kind == RIGID_BODY else fmt(float(z), digits),
-                     fmt(float(w), digits) if kind != RIGID_BODY else "0", kind])
+    for i, (s, z, w, kind) in enumerate(zip(table.poles, table.damping, table.frequency, table.kind)):
+        row = [eigenvalue_text(complex(s), digits), "-" if kind == RIGID_BODY else fmt(float(z), digits),
+               fmt(float(w), digits) if kind != RIGID_BODY else "0", kind]
+        if table.origin is not None:
+            row.append(table.origin[i])
+        rows.append(row)
     return rows
 
 
 MODAL_HEADER = ["Eigenvalue", "Damping", "Frequency (rad/s)", "Mode"]
+
+
+def modal_header(table: ModalTable) -> list[str]:
+    """The header of :func:`modal_rows` for ``table``."""
+    return MODAL_HEADER + (["Origin"] if table.origin is not None else [])
 
 
 def markdown_table(header: list[str], rows: list[list[str]]) -> str:

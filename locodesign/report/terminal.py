@@ -9,14 +9,14 @@ from __future__ import annotations
 from rich.table import Table
 
 from .document import certificate_text
-from .tables import MODAL_HEADER, gain_text, modal_rows
+from .tables import gain_text, modal_header, modal_rows
 from .text import console_text
 
 
 def _modal(title: str, table, digits: int = 3) -> Table:
     t = Table(title=title, title_justify="left")
-    for h in MODAL_HEADER:
-        t.add_column(h, justify="right" if h != "Mode" else "left")
+    for h in modal_header(table):
+        t.add_column(h, justify="right" if h not in ("Mode", "Origin") else "left")
     for row in modal_rows(table, digits):
         t.add_row(*row)
     return t
@@ -55,9 +55,10 @@ def print_comparison(console, result) -> None:
               title_justify="left")
     t.add_column("design")
     t.add_column("status")
+    t.add_column("measures")
     for m in names:
         t.add_column(SHORT[m], justify="right")
     for ev in result.evaluations:
         cells = [metric_value(m, ev.metrics.get(m)) if ev.modal is not None else "" for m in names]
-        t.add_row(console_text(ev.name), ev.status, *cells)
+        t.add_row(console_text(ev.name), ev.status, console_text(ev.design.measures if ev.design else "-"), *cells)
     console.print(t)
