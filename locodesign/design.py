@@ -199,8 +199,13 @@ class Design:
 
     @property
     def measures(self) -> str:
-        """What the controller measures: "full state", or the sensors' names."""
-        return "full state" if self.output_feedback is None else ", ".join(self.output_feedback.sensors.measured)
+        """What the controller measures: "full state", or the sensors' names (MPC estimates its
+        state from the plant's sensors when it has them)."""
+        if self.output_feedback is not None:
+            return ", ".join(self.output_feedback.sensors.measured)
+        if self.controller is not None and self.plant.sensors is not None:
+            return ", ".join(self.plant.sensors.measured)
+        return "full state"
 
     def closed_loop_A(self, plant: Plant | None = None) -> np.ndarray:
         """The closed loop's state matrix on ``plant`` (default: the design plant): ``A - B K``; with

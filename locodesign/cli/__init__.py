@@ -53,6 +53,9 @@ def _workers(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every command (its errors are bad input: one line, exit 2)."""
     parser = _Parser(prog="locodesign", description="Design and compare controllers for a locomotive and its train.")
+    from .. import __version__
+
+    parser.add_argument("--version", action="version", version=f"locodesign {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("eig", help="print the modal table (eigenvalue, damping, frequency) of each design")

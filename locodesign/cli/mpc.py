@@ -70,8 +70,10 @@ def run_mpc_command(args, problem, console) -> int:
                      "none" if run.deflection_excess == 0 else f"{run.deflection_excess:.4g}"))
     if len(times):
         rows.append(("solve time median / max (ms)", f"{np.median(times):.4g} / {times.max():.4g}"))
-    if spec.backend != "clipped-lqr" and len(times):
-        rows.append(("solver iterations median", f"{np.median(run.iterations[applied]):g}"))
+    counted = run.iterations[applied]
+    counted = counted[counted >= 0]   # CasADi's DAQP plugin reports no count (-1): say nothing rather than -1
+    if spec.backend != "clipped-lqr" and len(counted):
+        rows.append(("solver iterations median", f"{np.median(counted):g}"))
     if run.deflection is not None:
         rows.append(("peak coupler deflection (m)", f"{np.abs(run.deflection).max():.4g}"))
     rows.append(("final v1 (m/s)", f"{run.x[-1, 1]:.4g}"))

@@ -23,7 +23,7 @@ def plant_rows(plant: Plant) -> list[list[str]]:
     rows = [["masses (kg)", ", ".join(f"{m:g}" for m in plant.masses)],
             ["coupler stiffness k (N/m)", ", ".join(f"{k:g}" for k in plant.stiffness)],
             ["mu", f"{plant.mu:g}"], ["g (m/s^2)", f"{plant.g:g}"],
-            ["powered units", ", ".join(str(i + 1) for i in plant.powered)]]
+            ["powered units (indices as in the file, from 0)", f"powered = {list(plant.powered)}"]]
     if any(plant.coupler_damping):
         rows.insert(2, ["coupler damping (N s/m)", ", ".join(f"{c:g}" for c in plant.coupler_damping)])
     return rows
