@@ -150,7 +150,10 @@ def test_sweep_command_writes_the_contract(tmp_path):
     assert len(sa) == 5 and len(sa[0]) == 4
     assert data["designs"]["paper-gain"]["worst"]["spectral_abscissa"]["mu"] == 0.001
     assert len(data["samples"]["points"]) == 3
-    assert (out / "sweep.npz").exists() and list(out.glob("sweep_paper-gain_*.png"))
+    assert (out / "sweep.npz").exists() and (out / "sweep.html").exists() and (out / "sweep.md").exists()
+    # One small-multiples figure per metric (a panel per design), not one per design and metric.
+    metrics = {m for d in data["designs"].values() for m in d if isinstance(d[m], list) and m != "failures"}
+    assert {p.name for p in out.glob("sweep_*.png")} == {f"sweep_{m}.png" for m in metrics}
 
 
 def test_a_design_that_fails_at_every_point_is_failed_and_the_sweep_exits_1(tmp_path, capsys):

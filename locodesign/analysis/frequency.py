@@ -12,9 +12,10 @@ itself, so the margins depend on no frequency grid (:func:`loop_margins`).
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 
 def frequency_response(A, B, C, omega) -> np.ndarray:
@@ -419,10 +420,28 @@ def _wrap(angle):
 
 @dataclass(frozen=True)
 class RootLocus:
-    """Closed-loop poles of ``A - g B C`` along a grid of output gains ``g``."""
+    """Closed-loop poles of ``A - g B C`` along a grid of output gains ``g``, and the loop's zeros
+    (where the branches end as ``g`` grows)."""
 
     gains: np.ndarray
     poles: np.ndarray  # (len(gains), n)
+    zeros: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=complex))
+
+
+def invariant_zeros(A, B, C, D=None) -> np.ndarray:
+    """Invariant zeros of a square system: the finite generalized eigenvalues of the Rosenbrock
+    pencil ``[[A, B], [C, D]] - s [[I, 0], [0, 0]]``, sorted by real part."""
+    A, B, C = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A, B, C))
+    n, m = B.shape
+    D = np.zeros((C.shape[0], m)) if D is None else np.atleast_2d(np.asarray(D, dtype=float))
+    pencil = np.block([[A, B], [C, D]])
+    identity = np.zeros_like(pencil)
+    identity[:n, :n] = np.eye(n)
+    alpha, beta = scipy.linalg.eig(pencil, identity, right=False, homogeneous_eigvals=True)
+    # Infinite eigenvalues have beta = 0 (to rounding, relative to alpha).
+    finite = np.abs(beta) > 1e-9 * np.maximum(np.abs(alpha), 1.0)
+    zeros = alpha[finite] / beta[finite]
+    return zeros[np.lexsort((zeros.imag, zeros.real))]
 
 
 def root_locus(A, B, C, gains=None) -> RootLocus:
@@ -430,4 +449,4 @@ def root_locus(A, B, C, gains=None) -> RootLocus:
     gains = np.concatenate([[0.0], np.logspace(-3, 3, 600)]) if gains is None else np.asarray(gains, dtype=float)
     A, B, C = (np.asarray(a, dtype=float) for a in (A, B, C))
     stacked = A[None] - gains[:, None, None] * (B @ C)[None]
-    return RootLocus(gains, np.linalg.eigvals(stacked))
+    return RootLocus(gains, np.linalg.eigvals(stacked), invariant_zeros(A, B, C))

@@ -13,8 +13,8 @@ import re
 from pathlib import Path
 
 from ..model.plant import Plant
-from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_header,
-                     modal_rows)
+from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, metrics_run,
+                     modal_header, modal_rows)
 from .text import markdown_text
 
 
@@ -33,7 +33,8 @@ def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
     """The comparison table: a header and one row per metric, one column per design."""
     names = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in evaluations)]
     header = ["metric"] + [markdown_text(ev.name) for ev in evaluations]
-    rows = [["measures"] + [markdown_text(ev.design.measures) if ev.design is not None else "-" for ev in evaluations]]
+    rows = [["measures"] + [markdown_text(ev.design.measures) if ev.design is not None else "-" for ev in evaluations],
+            ["response metrics from"] + [metrics_run(ev) for ev in evaluations]]
     for m in names:
         label, unit = METRIC_LABELS[m]
         rows.append([f"{label}" + (f" ({unit})" if unit else "")] +
@@ -70,7 +71,9 @@ def markdown_body(result, extra_sections: list[str] = ()) -> str:
         out += [f"Uncertainty box: mu in [{b.mu.low:g}, {b.mu.high:g}], k in [{b.k.low:g}, {b.k.high:g}] N/m.", ""]
     out += ["## Open loop", "", markdown_table(MODAL_HEADER, modal_rows(result.open_loop.modal)), ""]
     header, rows = metric_rows(result.evaluations)
-    out += ["## Comparison", "", markdown_table(header, rows), ""]
+    out += ["## Comparison", "", "Response metrics of the unit force impulse on the engine (1 N s; the paper's "
+            "Figs. 2 and 5), except for a speed-task MPC: its run from rest to v_ref (the row \"response metrics "
+            "from\" says which).", "", markdown_table(header, rows), ""]
     for ev in result.evaluations:
         out += [f"## {markdown_text(ev.name)} ({ev.method})", "", f"Status: **{ev.status}**"
                 + (f": {markdown_text(ev.reason)}" if ev.reason else ""), ""]
@@ -109,7 +112,7 @@ def _inline(text: str) -> str:
     return "".join(out)
 
 
-def html_report(markdown: str, figures: dict[str, Path] | None = None) -> str:
+def html_report(markdown: str, figures: dict[str, Path] | None = None, title: str = "locodesign report") -> str:
     """A small Markdown-to-HTML rendering of :func:`markdown_body`, then the figures inlined.
 
     Parameters
@@ -119,6 +122,8 @@ def html_report(markdown: str, figures: dict[str, Path] | None = None) -> str:
         Image syntax in it is text: nothing is read from a path written there.
     figures : dict, optional
         ``title -> path`` of the figure files this run wrote; only these are embedded.
+    title : str
+        The page title (the browser tab).
 
     Returns
     -------
@@ -149,13 +154,13 @@ def html_report(markdown: str, figures: dict[str, Path] | None = None) -> str:
         i += 1
     if figures:
         body.append("<h2>Figures</h2>")
-        for title, path in figures.items():
+        for caption, path in figures.items():
             data = base64.b64encode(Path(path).read_bytes()).decode()
-            body += [f"<h3>{html.escape(title)}</h3>",
-                     f'<img alt="{html.escape(title, quote=True)}" src="data:image/png;base64,{data}">']
+            body += [f"<h3>{html.escape(caption)}</h3>",
+                     f'<img alt="{html.escape(caption, quote=True)}" src="data:image/png;base64,{data}">']
     style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em;color:#222}"
              "table{border-collapse:collapse;margin:1em 0;font-size:0.9em}"
              "td,th{border:1px solid #ccc;padding:3px 8px;text-align:left}th{background:#f3f3f3}"
              "img{max-width:100%;display:block;margin:1em 0}")
-    return ("<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>locodesign report</title>"
+    return ("<!DOCTYPE html>\n<html><head><meta charset='utf-8'><title>" + html.escape(title) + "</title>"
             f"<style>{style}</style></head><body>\n" + "\n".join(body) + "\n</body></html>\n")

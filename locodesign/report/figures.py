@@ -41,143 +41,298 @@ def _save(fig, path) -> Path:
     return path
 
 
-def _s_plane(fig, ax, title, path) -> Path:
-    """Axes, labels and legend of an s-plane plot, then save."""
+BASELINE = "open loop (no control)"
+
+
+def colors(evaluations) -> dict[str, tuple]:
+    """One colour per design, the same in every figure of a report; the open loop is black."""
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10" if len(evaluations) <= 10 else "tab20"].colors
+    out, i = {}, 0
+    for ev in evaluations:
+        if ev.method == "open-loop":
+            out[ev.name] = (0.0, 0.0, 0.0)
+        else:
+            out[ev.name] = palette[i % len(palette)]
+            i += 1
+    return out
+
+
+def label(ev) -> str:
+    """A design's legend entry: its name (the baseline open loop says it is one)."""
+    return BASELINE if ev.design is None or (ev.method == "open-loop" and ev.name == "open-loop") \
+        else plot_label(ev.name)
+
+
+def _legend_outside(ax, **kw):
+    """The legend right of the axes, where it can cover no curve and no pole."""
+    handles, labels = ax.get_legend_handles_labels()
+    unique = dict(zip(labels, handles))
+    if unique:
+        ax.legend(unique.values(), unique.keys(), loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8,
+                  borderaxespad=0.0, **kw)
+
+
+def _s_axes(ax, title=None):
+    """Axes and labels of an s-plane plot."""
     ax.axvline(0, color="k", lw=0.5)
     ax.axhline(0, color="k", lw=0.5)
     ax.set_xlabel("Re s (1/s)")
     ax.set_ylabel("Im s (rad/s)")
-    ax.set_title(title)
-    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
     ax.grid(True, alpha=0.3)
-    return _save(fig, path)
 
 
-def response_figure(evaluations, kind: str, path, title: str | None = None) -> Path:
-    """v1, coupler deflection and F of one response kind, every design overlaid."""
+def draw_response(evaluations, kind: str, title: str | None = None):
+    """v1, coupler deflection and F of one response kind, every design overlaid (one colour each)."""
     plt = _plt()
-    fig, axes = plt.subplots(3, 1, figsize=(8, 7.5), sharex=True)
+    palette = colors(evaluations)
+    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
     for ev in evaluations:
         r = ev.responses.get(kind)
         if r is None:
             continue
-        axes[0].plot(r.t, _shown(r.v1), label=plot_label(ev.name))
-        axes[1].plot(r.t, _shown(r.deflection), label=plot_label(ev.name))
-        axes[2].plot(r.t, _shown(r.F[:, 0] if r.F.ndim == 2 else r.F), label=plot_label(ev.name),
-                     drawstyle="steps-post" if ev.method == "mpc" else "default")
-    for ax, label in zip(axes, ("v1 (m/s)", "x1 - x2 (m)", "F (N)")):
-        ax.set_ylabel(label)
+        color = palette[ev.name]
+        axes[0].plot(r.t, _shown(r.v1), color=color, label=label(ev))
+        axes[1].plot(r.t, _shown(r.deflection), color=color, label=label(ev))
+        F = r.F.reshape(len(r.t), -1)
+        for j in range(F.shape[1]):
+            axes[2].plot(r.t, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
+                         label=label(ev), drawstyle="steps-post" if ev.method == "mpc" else "default")
+    for ax, text in zip(axes, ("v1 (m/s)", "x1 - x2 (m)", "F (N), one line per powered unit")):
+        ax.set_ylabel(text)
         ax.grid(True, alpha=0.3)
     axes[-1].set_xlabel("t (s)")
-    axes[0].legend(fontsize=8, ncol=2)
+    _legend_outside(axes[0])
     axes[0].set_title(title or f"{kind} response")
-    return _save(fig, path)
+    return fig
 
 
-def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
-    """One row per design: its force F and its coupler deflection for one response kind.
+def response_figure(evaluations, kind: str, path, title: str | None = None) -> Path:
+    """:func:`draw_response` saved to ``path``."""
+    return _save(draw_response(evaluations, kind, title), path)
 
-    Returns ``None`` (and writes nothing) when no design has that response.
+
+def draw_per_design(evaluations, kind: str, title: str):
+    """One row per design: its force F (each powered unit; limits dashed), its coupler deflection
+    (its limit dashed) and v1 (v_ref dotted for the speed task), for one response kind.
+
+    Returns ``None`` when no design has that response.
     """
     plt = _plt()
     rows = [ev for ev in evaluations if ev.responses.get(kind) is not None]
     if not rows:
         return None
-    limited = False
-    fig, axes = plt.subplots(len(rows), 2, figsize=(10, 1.9 * len(rows) + 0.8), sharex=True, squeeze=False)
-    for (ax_f, ax_d), ev in zip(axes, rows):
+    palette = colors(evaluations)
+    fig, axes = plt.subplots(len(rows), 3, figsize=(13, 1.9 * len(rows) + 0.9), sharex=True, squeeze=False,
+                             constrained_layout=True)
+    for (ax_f, ax_d, ax_v), ev in zip(axes, rows):
         r = ev.responses[kind]
+        color = palette[ev.name]
         F = r.F.reshape(len(r.t), -1)
         names = ev.design.plant.input_names if ev.design is not None else ()
         for j in range(F.shape[1]):
-            ax_f.plot(r.t, _shown(F[:, j]), drawstyle="steps-post" if ev.method == "mpc" else "default",
+            ax_f.plot(r.t, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
+                      drawstyle="steps-post" if ev.method == "mpc" else "default",
                       label=plot_label(names[j]) if F.shape[1] > 1 and j < len(names) else None)
         if F.shape[1] > 1:
             ax_f.legend(fontsize=7)
         policy = getattr(ev.design, "controller", None)
         if policy is not None:
-            limited = True
-            for value in set(np.concatenate([policy.F_min, policy.F_max]).tolist()):
+            for value in sorted(set(np.concatenate([policy.F_min, policy.F_max]).tolist())):
                 ax_f.axhline(value, color="r", lw=0.8, ls="--")
-        ax_d.plot(r.t, _shown(r.deflection))
-        ax_f.set_ylabel(f"{plot_label(ev.name)}\nF (N)", fontsize=8)
+            limit = policy.settings.deflection_max
+            if limit is not None:
+                for sign in (1, -1):
+                    ax_d.axhline(sign * limit, color="r", lw=0.8, ls="--", label="deflection limit")
+            if policy.v_ref is not None:
+                ax_v.axhline(policy.v_ref, color="0.3", lw=0.8, ls=":", label="v_ref")
+        ax_d.plot(r.t, _shown(r.deflection), color=color)
+        ax_v.plot(r.t, _shown(r.v1), color=color)
+        ax_f.set_ylabel(f"{label(ev)}\nF (N)", fontsize=8)
         ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)
-        for ax in (ax_f, ax_d):
+        ax_v.set_ylabel("v1 (m/s)", fontsize=8)
+        for ax in (ax_f, ax_d, ax_v):
             ax.grid(True, alpha=0.3)
             ax.tick_params(labelsize=8)
-    axes[0, 0].set_title("force (limits dashed)" if limited else "force")
-    axes[0, 1].set_title("coupler deflection")
-    axes[-1, 0].set_xlabel("t (s)")
-    axes[-1, 1].set_xlabel("t (s)")
+    axes[0, 0].set_title("force (limits dashed)")
+    axes[0, 1].set_title("coupler deflection (limit dashed)")
+    axes[0, 2].set_title("engine speed (v_ref dotted)")
+    for ax in axes[-1]:
+        ax.set_xlabel("t (s)")
     fig.suptitle(title)
-    return _save(fig, path)
+    return fig
 
 
-def bode_figure(evaluations, path, title: str = "Bode: force on the engine to v1") -> Path:
+def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
+    """:func:`draw_per_design` saved to ``path`` (nothing written when there is nothing to draw)."""
+    fig = draw_per_design(evaluations, kind, title)
+    return None if fig is None else _save(fig, path)
+
+
+def draw_bode(evaluations, title: str = "Bode: force on the engine to v1"):
     """Magnitude (dB) and phase (deg) of the closed loop from an engine force to v1."""
     plt = _plt()
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    palette = colors(evaluations)
+    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
     for ev in evaluations:
         f = ev.frequency
         if f is None:
             continue
-        ax_m.semilogx(f.omega, _shown(20 * np.log10(np.abs(f.to_v1))), label=plot_label(ev.name))
-        ax_p.semilogx(f.omega, _shown(np.degrees(np.unwrap(np.angle(f.to_v1)))), label=plot_label(ev.name))
+        ax_m.semilogx(f.omega, _shown(20 * np.log10(np.abs(f.to_v1))), color=palette[ev.name], label=label(ev))
+        ax_p.semilogx(f.omega, _shown(np.degrees(np.unwrap(np.angle(f.to_v1)))), color=palette[ev.name],
+                      label=label(ev))
     ax_m.set_ylabel("magnitude (dB)")
     ax_p.set_ylabel("phase (deg)")
     ax_p.set_xlabel("frequency (rad/s)")
     for ax in (ax_m, ax_p):
         ax.grid(True, which="both", alpha=0.3)
-    ax_m.legend(fontsize=8, ncol=2)
+    _legend_outside(ax_m)
     ax_m.set_title(title)
-    return _save(fig, path)
+    return fig
+
+
+def bode_figure(evaluations, path, title: str = "Bode: force on the engine to v1") -> Path:
+    """:func:`draw_bode` saved to ``path``."""
+    return _save(draw_bode(evaluations, title), path)
+
+
+def zoom_box(poles) -> tuple[float, float, float, float]:
+    """``(re_lo, re_hi, im_lo, im_hi)`` around the slow oscillatory poles (the paper's story near
+    +-0.5i): twice their largest modulus, at least 0.1."""
+    poles = np.asarray(poles, dtype=complex).ravel()
+    osc = poles[np.abs(poles.imag) > 1e-9]
+    r = 2.0 * max(0.1, float(np.abs(osc).max())) if len(osc) else 1.0
+    return -r, 0.25 * r, -r, r
+
+
+def draw_root_locus(evaluations):
+    """Root locus of ``u = -g v1``: the whole locus and a zoom on the slow oscillatory branches, with
+    open-loop poles (x), the loop's zeros (o) and the closed-loop poles of output-gain designs (x)."""
+    plt = _plt()
+    palette = colors(evaluations)
+    fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    locus = next((ev.root_locus for ev in evaluations if ev.root_locus is not None), None)
+    for ax in (ax_all, ax_zoom):
+        if locus is not None:
+            poles = locus.poles
+            ax.plot(_shown(poles.real), _shown(poles.imag), ".", ms=1.5, color="0.5", label="locus, g from 0 to 1000")
+            ax.plot(poles[0].real, poles[0].imag, "x", color="k", ms=9, mew=1.5, label="open-loop poles")
+            zeros = getattr(locus, "zeros", None)
+            if zeros is not None and len(zeros):
+                ax.plot(zeros.real, zeros.imag, "o", mfc="none", color="k", ms=9, label="zeros of the loop")
+        for ev in evaluations:
+            if ev.method == "output-feedback" and ev.modal is not None:
+                gain = ev.design.details.get("gain")
+                ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), "x", ms=10, mew=2,
+                        color=palette[ev.name], label=f"{label(ev)} (g = {gain:.4g})")
+        _s_axes(ax)
+    ax_all.set_title("Root locus of the output loop u = -g v1")
+    if locus is not None:
+        re_lo, re_hi, im_lo, im_hi = zoom_box(locus.poles[0])
+        ax_zoom.set_xlim(re_lo, re_hi)
+        ax_zoom.set_ylim(im_lo, im_hi)
+    ax_zoom.set_title("zoom on the slow oscillatory branches")
+    _legend_outside(ax_zoom)
+    return fig
 
 
 def root_locus_figure(evaluations, path) -> Path:
-    """Root locus of ``u = -g v1`` with the closed-loop poles of output-feedback designs marked."""
+    """:func:`draw_root_locus` saved to ``path``."""
+    return _save(draw_root_locus(evaluations), path)
+
+
+def draw_pole_map(evaluations):
+    """Closed-loop poles of every design in one s-plane (x, one colour per design), legend outside;
+    a second panel zooms on the slow poles."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 6))
-    locus = next((ev.root_locus for ev in evaluations if ev.root_locus is not None), None)
-    if locus is not None:
-        poles = locus.poles
-        ax.plot(_shown(poles.real), _shown(poles.imag), ".", ms=1.5, color="0.4")
-        ax.plot(poles[0].real, poles[0].imag, "x", color="k", ms=8, label="open-loop poles")
-    for ev in evaluations:
-        if ev.method == "output-feedback" and ev.modal is not None:
-            gain = ev.design.details.get("gain")
-            ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), "o", mfc="none", ms=9,
-                    label=f"{plot_label(ev.name)} (g = {gain:.4g})")
-    return _s_plane(fig, ax, "Root locus of the output loop u = -g v1", path)
+    palette = colors(evaluations)
+    fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    slow = []
+    for ax in (ax_all, ax_zoom):
+        for ev in evaluations:
+            if ev.modal is None:
+                continue
+            ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), "x", ms=9, mew=1.8,
+                    color=palette[ev.name], label=label(ev))
+            if ax is ax_all:
+                slow.append(ev.modal.poles)
+        _s_axes(ax)
+    ax_all.set_title("Closed-loop poles")
+    if slow:
+        re_lo, re_hi, im_lo, im_hi = zoom_box(np.concatenate(slow)[np.abs(np.concatenate(slow)) < 5.0]
+                                              if np.any(np.abs(np.concatenate(slow)) < 5.0) else np.concatenate(slow))
+        ax_zoom.set_xlim(re_lo, re_hi)
+        ax_zoom.set_ylim(im_lo, im_hi)
+    ax_zoom.set_title("zoom on the slow poles")
+    _legend_outside(ax_zoom)
+    return fig
 
 
 def pole_map_figure(evaluations, path) -> Path:
-    """Closed-loop poles of every design in one s-plane."""
-    plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 6))
-    markers = "os^vD<>ph*"
-    for i, ev in enumerate(evaluations):
-        if ev.modal is None:
-            continue
-        ax.plot(_shown(ev.modal.poles.real), _shown(ev.modal.poles.imag), markers[i % len(markers)], mfc="none", ms=8,
-                label=plot_label(ev.name))
-    return _s_plane(fig, ax, "Closed-loop poles", path)
+    """:func:`draw_pole_map` saved to ``path``."""
+    return _save(draw_pole_map(evaluations), path)
 
 
-def heatmap_figure(mu, k, values, path, title: str, box=None, nominal=None, label: str = "") -> Path:
-    """A metric over the (mu, k) grid, with the design box and the nominal point marked."""
+def color_range(data) -> tuple[float, float]:
+    """The colour scale of a map: its finite range; a constant map gets a unit range around its
+    value (not a 0.9-1.1 bar that suggests a variation)."""
+    finite = np.asarray(data, dtype=float)[np.isfinite(data)]
+    if not len(finite):
+        return 0.0, 1.0
+    lo, hi = float(finite.min()), float(finite.max())
+    if hi - lo <= 1e-12 * max(1.0, abs(hi)):
+        return lo - 0.5, hi + 0.5
+    return lo, hi
+
+
+def draw_small_multiples(mu, k, maps: dict, title: str, box=None, nominal=None, worst: dict | None = None,
+                         label: str = ""):
+    """One metric over the (mu, k) grid, a panel per design on one shared colour scale, each with
+    the design box (dashed), the nominal point (star) and its worst point (circled) marked.
+
+    ``maps`` is ``design -> values[i_mu][i_k]``, ``worst`` is ``design -> (mu, k)``.
+    """
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(6.5, 5))
-    data = _shown(values).T
-    mesh = ax.pcolormesh(mu, k, np.ma.masked_invalid(data), shading="auto", cmap="viridis")
-    fig.colorbar(mesh, ax=ax, label=label)
-    if box is not None:
-        ax.add_patch(plt.Rectangle((box.mu.low, box.k.low), box.mu.high - box.mu.low, box.k.high - box.k.low,
-                                   fill=False, ec="w", lw=1.5, ls="--", label="[uncertainty] box"))
-    if nominal is not None:
-        ax.plot(*nominal, "r*", ms=12, label="nominal")
-    ax.set_xlabel("mu")
-    ax.set_ylabel("k (N/m)")
-    ax.set_title(title)
-    if box is not None or nominal is not None:
-        ax.legend(fontsize=8, loc="upper right")
-    return _save(fig, path)
+    names = list(maps)
+    cols = min(3, len(names))
+    rows = -(-len(names) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.3 * cols + 1.2, 3.6 * rows + 0.6), squeeze=False,
+                             sharex=True, sharey=True, constrained_layout=True)
+    data = {name: _shown(values).T for name, values in maps.items()}
+    vmin, vmax = color_range(np.concatenate([d.ravel() for d in data.values()]))
+    mesh = None
+    for ax, name in zip(axes.flat, names):
+        mesh = ax.pcolormesh(mu, k, np.ma.masked_invalid(data[name]), shading="auto", cmap="viridis",
+                             vmin=vmin, vmax=vmax)
+        if box is not None:
+            ax.add_patch(plt.Rectangle((box.mu.low, box.k.low), box.mu.high - box.mu.low,
+                                       box.k.high - box.k.low, fill=False, ec="w", lw=1.5, ls="--",
+                                       label="[uncertainty] box"))
+        if nominal is not None:
+            ax.plot(*nominal, "*", color="r", ms=12, mec="w", label="nominal")
+        if worst and worst.get(name) is not None:
+            ax.plot(*worst[name], "o", ms=13, mfc="none", mec="m", mew=2, label="worst case")
+        ax.set_title(plot_label(name), fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("mu (s/m)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("k (N/m)")
+    for ax in axes.flat[len(names):]:
+        ax.set_visible(False)
+    if mesh is not None:
+        fig.colorbar(mesh, ax=axes, label=label, shrink=0.9)
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    if handles:
+        fig.legend(dict(zip(labels, handles)).values(), dict(zip(labels, handles)).keys(), loc="outside lower center",
+                   ncols=3, fontsize=8, facecolor="0.75")
+    fig.suptitle(title)
+    return fig
+
+
+def small_multiples_figure(mu, k, maps: dict, path, title: str, box=None, nominal=None, worst=None,
+                           label: str = "") -> Path:
+    """:func:`draw_small_multiples` saved to ``path``."""
+    return _save(draw_small_multiples(mu, k, maps, title, box, nominal, worst, label), path)

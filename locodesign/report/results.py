@@ -1,7 +1,11 @@
 """results.json and ``eig --json``: the contract in DESIGN.md.
 
-Strict JSON: a number that is not finite (a response that never settles, a
-margin that does not exist) is written as ``null``; arrays are lists.
+Strict JSON, one way for every file (results.json, sweep.json, ``mpc --json``,
+``eig --json``): an infinite number (a response that never settles, a gain margin
+that does not exist because the phase never crosses -180 deg) is the string
+``"inf"`` or ``"-inf"``; ``null`` is a value that was not computed (NaN: a failed
+sweep point, a step that applied no move); arrays are lists.  :func:`from_json`
+reads the strings back as floats.  The schemas are in docs/schemas/.
 """
 
 from __future__ import annotations
@@ -19,8 +23,17 @@ if TYPE_CHECKING:
     from ..analysis.modal import ModalTable
 
 
+INFINITY = {math.inf: "inf", -math.inf: "-inf"}
+
+
 def jsonable(value: Any) -> Any:
-    """numpy, complex and non-finite values -> strict JSON values."""
+    """numpy, complex and non-finite values -> strict JSON values (``inf`` -> ``"inf"``, NaN -> null).
+
+    Examples
+    --------
+    >>> jsonable({"margin": float("inf"), "failed": float("nan"), "K": np.array([[1.5, -np.inf]])})
+    {'margin': 'inf', 'failed': None, 'K': [[1.5, '-inf']]}
+    """
     if isinstance(value, dict):
         return {str(k): jsonable(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
@@ -34,7 +47,32 @@ def jsonable(value: Any) -> Any:
     if isinstance(value, (complex, np.complexfloating)):
         return {"real": jsonable(value.real), "imag": jsonable(value.imag)}
     if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
+        if math.isfinite(value):
+            return float(value)
+        return None if math.isnan(value) else INFINITY[float(value)]
+    return value
+
+
+# Fields that hold text (a design may be named "inf"): never read as numbers.
+TEXT_KEYS = frozenset({"name", "method", "status", "message", "design", "backend", "kind", "notes", "reason",
+                       "region", "measures", "source"})
+
+
+def from_json(value: Any) -> Any:
+    """The inverse of :func:`jsonable` for numbers: ``"inf"`` / ``"-inf"`` back to floats (text
+    fields, :data:`TEXT_KEYS`, untouched), so that a file read back compares with the values written.
+
+    Examples
+    --------
+    >>> from_json({"margin": "inf", "name": "inf", "x": [1, "-inf", None]})
+    {'margin': inf, 'name': 'inf', 'x': [1, -inf, None]}
+    """
+    if isinstance(value, dict):
+        return {k: v if k in TEXT_KEYS else from_json(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [from_json(v) for v in value]
+    if value == "inf" or value == "-inf":
+        return float(value)
     return value
 
 
@@ -112,5 +150,5 @@ def results_dict(open_loop: Evaluation, evaluations: list[Evaluation], with_metr
 
 
 def dumps(obj) -> str:
-    """Strict JSON text of ``obj`` (non-finite numbers as null)."""
+    """Strict JSON text of ``obj`` (infinite numbers as ``"inf"``, NaN as null)."""
     return json.dumps(jsonable(obj), indent=2, allow_nan=False)

@@ -1,4 +1,5 @@
-"""The sweep's outputs: sweep.json (the contract in docs/usage.md), sweep.npz and the heatmaps.
+"""The sweep's outputs: sweep.json (the contract in docs/usage.md), sweep.npz, the small-multiples
+figures (one per metric, a panel per design) and the sweep report, sweep.md / sweep.html.
 
 Report code: it formats a :class:`~locodesign.sweep.SweepResult`, never computes one.
 """
@@ -7,19 +8,23 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import numpy as np
 
+from .document import html_report
 from .results import jsonable
-from .text import plot_label
+from .tables import markdown_table
+from .text import markdown_text
 
-SLUG_CHARS = 40   # of a design name in a heatmap's file name (the file name stays short and unique)
+SLUG_CHARS = 40   # of a design name in a file name (the file name stays short and unique)
 
 LABELS = {"spectral_abscissa": "max Re s (1/s), rigid modes excluded", "min_damping": "min damping",
           "in_region": "poles in the design's region (1 = yes)", "settling_time_v1": "settling time of v1 (s)",
           "settling_time_deflection": "settling time of the deflection (s)",
           "peak_deflection": "peak coupler deflection (m)", "peak_force": "peak |F| (N)",
-          "max_force_violation": "force limit exceeded by (N)"}
+          "max_force_violation": "force limit exceeded by (N)",
+          "task_met": "speed task met (1 = yes)", "task_feasible": "speed task possible within the limits (1 = yes)"}
 
 
 def sweep_dict(result, problem) -> dict:
@@ -39,9 +44,68 @@ def sweep_dict(result, problem) -> dict:
     return jsonable(out)
 
 
+def ranking_rows(result) -> list[dict]:
+    """The designs ranked by their worst spectral abscissa over the grid (the slowest decay anywhere);
+    a design with none (every point failed) comes last."""
+    rows = []
+    for name in result.designs:
+        w = result.worst(name)
+        sa = w.get("spectral_abscissa")
+        rows.append({"name": name, "worst": w,
+                     "key": sa["value"] if sa is not None and np.isfinite(sa["value"]) else np.inf})
+    rows.sort(key=lambda r: r["key"])
+    return rows
+
+
+def sweep_markdown(result, problem, figures: dict[str, str] | None = None) -> str:
+    """sweep.md: the grid, each design's status and failure counts, the ranking and the worst cases;
+    with ``figures`` (``title -> file name``) the figures as images."""
+    title = markdown_text(Path(problem.path).name) if problem.path else "problem"
+    mu, k = result.mu, result.k
+    out = [f"# locodesign sweep: {title}", "",
+           f"Grid: mu in [{mu.min():g}, {mu.max():g}] s/m ({len(mu)} points) x k in [{k.min():g}, {k.max():g}] N/m "
+           f"({len(k)} points)" + (f", plus {len(result.samples)} random points in the box"
+                                   if result.samples is not None else "")
+           + f": {result.points} points per design. Rigid-body modes excluded.", ""]
+    if problem.box is not None:
+        b = problem.box
+        out += [f"Design box ([uncertainty], dashed in the figures): mu in [{b.mu.low:g}, {b.mu.high:g}], "
+                f"k in [{b.k.low:g}, {b.k.high:g}] N/m; nominal (star) mu = {problem.plant.mu:g}, "
+                f"k = {problem.plant.k:g}.", ""]
+    status = []
+    for name in result.designs:
+        failed = result.failures.get(name, [])
+        first = "-" if not failed else (f"({failed[0]['mu']:.4g}, {failed[0]['k']:.4g}): "
+                                        + markdown_text(failed[0]["reason"]))
+        status.append([markdown_text(name), f"**{result.status.get(name, 'ok')}**", f"{len(failed)} of {result.points}",
+                       str(result.task_missed(name)), first])
+    out += ["## Status", "", markdown_table(["design", "status", "failed points", "speed task missed at",
+                                             "first failure"], status), ""]
+    metrics = [m for m in LABELS if any(m in result.worst(n) for n in result.designs)]
+    header = ["rank", "design"] + [LABELS[m] for m in metrics]
+    body = []
+    for rank, row in enumerate(ranking_rows(result), 1):
+        cells = [str(rank), markdown_text(row["name"])]
+        for m in metrics:
+            w = row["worst"].get(m)
+            values = result.designs[row["name"]].get(m)
+            cells.append("-" if w is None else f"{w['value']:.4g} everywhere" if _constant(values)
+                         else f"{w['value']:.4g} at ({w['mu']:.4g}, {w['k']:.4g})")
+        body.append(cells)
+    out += ["## Worst case of each design, ranked by the worst spectral abscissa", "",
+            "Each cell: the worst value over the grid and where it is, (mu, k).", "",
+            markdown_table(header, body), ""]
+    if figures:
+        out += ["## Figures", ""]
+        for fig_title, name in figures.items():
+            out += [f"### {markdown_text(fig_title)}", "", f"![{markdown_text(fig_title)}]({name})", ""]
+    return "\n".join(out)
+
+
 def write_sweep(result, problem, out) -> list[str]:
-    """Write sweep.json, sweep.npz and the heatmaps into ``out``; the names of the files written."""
-    from .figures import heatmap_figure
+    """Write sweep.json, sweep.npz, one small-multiples figure per metric, sweep.md and sweep.html
+    into ``out``; the names of the files written."""
+    from .figures import small_multiples_figure
 
     (out / "sweep.json").write_text(json.dumps(sweep_dict(result, problem), allow_nan=False) + "\n")
     arrays = {"mu": result.mu, "k": result.k}
@@ -49,18 +113,36 @@ def write_sweep(result, problem, out) -> list[str]:
         for metric, values in metrics.items():
             arrays[f"{name}/{metric}"] = np.asarray(values, dtype=float)
     np.savez_compressed(out / "sweep.npz", **arrays)
-    written = ["sweep.json", "sweep.npz"]
     nominal = (problem.plant.mu, problem.plant.k)
-    stems = file_stems(list(result.designs))
-    for name, metrics in result.designs.items():
-        for metric, values in metrics.items():
-            if np.all(np.isnan(np.asarray(values, dtype=float))):
-                continue
-            file = f"sweep_{stems[name]}_{metric}.png"
-            heatmap_figure(result.mu, result.k, values, out / file, f"{plot_label(name)}: {LABELS.get(metric, metric)}",
-                           problem.box, nominal, LABELS.get(metric, metric))
-            written.append(file)
-    return written
+    drawn = {}
+    for metric in sweep_metrics(result):
+        maps = {name: np.asarray(m[metric], dtype=float) for name, m in result.designs.items()
+                if metric in m and not np.all(np.isnan(np.asarray(m[metric], dtype=float)))}
+        if not maps:
+            continue
+        worst = {}
+        for name, values in maps.items():
+            w = result.worst(name).get(metric)   # a constant map has no worst point to mark
+            worst[name] = None if w is None or _constant(values) else (w["mu"], w["k"])
+        text = LABELS.get(metric, metric)
+        drawn[text] = small_multiples_figure(result.mu, result.k, maps, out / f"sweep_{metric}.png", text,
+                                             problem.box, nominal, worst, text)
+    (out / "sweep.md").write_text(sweep_markdown(result, problem, {t: p.name for t, p in drawn.items()}))
+    (out / "sweep.html").write_text(html_report(sweep_markdown(result, problem), drawn, title="locodesign sweep"))
+    return ["sweep.json", "sweep.npz", "sweep.md", "sweep.html"] + [p.name for p in drawn.values()]
+
+
+def _constant(values) -> bool:
+    """A map with one value at every point (nan where a point failed does not count)."""
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    return v.size > 0 and bool(np.all(v == v[0]))
+
+
+def sweep_metrics(result) -> list[str]:
+    """The metrics of any design, in the order of :data:`LABELS` (then any other, sorted)."""
+    present = {m for metrics in result.designs.values() for m in metrics}
+    return [m for m in LABELS if m in present] + sorted(present - set(LABELS))
 
 
 def file_stems(names: list[str]) -> dict[str, str]:

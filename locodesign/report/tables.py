@@ -38,6 +38,14 @@ METRIC_LABELS = {
 }
 
 
+def metrics_run(ev) -> str:
+    """Which run a design's response metrics come from: the unit impulse on the engine, or for a
+    speed-task MPC the run from rest to v_ref (docs/metrics.md)."""
+    policy = getattr(ev.design, "controller", None) if ev.design is not None else None
+    v_ref = getattr(policy, "v_ref", None)
+    return "impulse" if v_ref is None else f"rest to v_ref = {v_ref:g} m/s"
+
+
 def fmt(x: float | None, digits: int = 3) -> str:
     """A number in ``%.{digits-1}e`` form; ``inf``, ``-`` for missing."""
     if x is None or (isinstance(x, float) and math.isnan(x)):

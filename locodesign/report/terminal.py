@@ -47,18 +47,20 @@ SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_t
 
 def print_comparison(console, result) -> None:
     """Modal tables, then one row per design (the metrics of the report's comparison table)."""
-    from .tables import metric_value
+    from .tables import metric_value, metrics_run
 
     print_modal_tables(console, result)
     names = [m for m in SHORT if any(m in ev.metrics for ev in result.evaluations)]
-    t = Table(title="comparison: unit force impulse on the engine (2 % settling); speed task: from rest to v_ref",
-              title_justify="left")
+    t = Table(title="comparison: response metrics of the run in column 'run' (impulse: a unit force impulse "
+                    "on the engine; 2 % settling)", title_justify="left")
     t.add_column("design")
     t.add_column("status")
     t.add_column("measures")
+    t.add_column("run")
     for m in names:
         t.add_column(SHORT[m], justify="right")
     for ev in result.evaluations:
         cells = [metric_value(m, ev.metrics.get(m)) if ev.modal is not None else "" for m in names]
-        t.add_row(console_text(ev.name), ev.status, console_text(ev.design.measures if ev.design else "-"), *cells)
+        t.add_row(console_text(ev.name), ev.status, console_text(ev.design.measures if ev.design else "-"),
+                  metrics_run(ev), *cells)
     console.print(t)
