@@ -15,6 +15,7 @@ from typing import Any, Literal, Mapping
 import numpy as np
 
 from .model.plant import Plant
+from .notebook import html_table, number_text
 
 Status = Literal["ok", "infeasible", "failed"]
 
@@ -135,7 +136,6 @@ class LinearController:
     def noise_inputs(self, plant: Plant) -> tuple[np.ndarray, np.ndarray]:
         """``(G_n, G_w)``: how sensor noise ``n`` (y + n) and process forces ``w`` (one per unit)
         enter ``[x; xc]`` of the closed loop."""
-        n = plant.n_states
         G_n = np.vstack([plant.B @ self.D, self.B])
         G_w = np.vstack([plant.force_input, np.zeros((self.order, plant.n_units))])
         return G_n, G_w
@@ -206,6 +206,30 @@ class Design:
         if self.controller is not None and self.plant.sensors is not None:
             return ", ".join(self.plant.sensors.measured)
         return "full state"
+
+    def summary_rows(self) -> list[list[str]]:
+        """``[what, text]`` rows of what a reader asks first: method, status, measures, K, the
+        certificate, the solver (for notebooks, :meth:`_repr_html_`)."""
+        rows = [["method", self.method], ["status", self.status + (f": {self.message}" if self.message else "")],
+                ["measures", self.measures]]
+        if self.K is not None:
+            rows.append(["K", "; ".join("[" + ", ".join(number_text(v, 6) for v in row) + "]" for row in self.K)])
+        if self.certificate is not None:
+            c = self.certificate
+            checks = ", ".join(f"{k} = {number_text(v, 3)}" for k, v in c.checks.items())
+            rows.append(["certificate", f"{'PASSED' if c.passed else 'FAILED'} ({c.kind}: {checks})"])
+        if self.solver is not None:
+            rows.append(["solver", f"{self.solver.name}, {self.solver.status}"])
+        return rows
+
+    def __repr__(self) -> str:
+        passed = None if self.certificate is None else self.certificate.passed
+        gain = "" if self.K is None else f", K={np.array2string(self.K, precision=4, separator=', ')}"
+        return (f"Design({self.name!r}, method={self.method!r}, status={self.status!r}, measures={self.measures!r}"
+                f"{gain}, certificate_passed={passed})")
+
+    def _repr_html_(self) -> str:
+        return html_table(["", ""], self.summary_rows(), f"design {self.name}")
 
     def closed_loop_A(self, plant: Plant | None = None) -> np.ndarray:
         """The closed loop's state matrix on ``plant`` (default: the design plant): ``A - B K``; with

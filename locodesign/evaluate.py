@@ -36,6 +36,7 @@ from scipy.linalg import expm
 from . import limits
 from .design import Design, readonly
 from .errors import DesignError
+from .notebook import dataframe, html_table, number_text
 from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
 from .analysis.metrics import impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
@@ -92,6 +93,28 @@ class Evaluation:
     def reason(self) -> str:
         """Why the status is not ok, in words (empty when ok)."""
         return self.message or (self.design.message if self.design is not None else "")
+
+    # The metrics a one-line repr shows (all of them are in .metrics, docs/metrics.md).
+    HEADLINE = ("spectral_abscissa", "min_damping", "settling_time_v1", "peak_deflection", "peak_force")
+
+    def __repr__(self) -> str:
+        shown = ", ".join(f"{m}={number_text(self.metrics[m])}" for m in self.HEADLINE if m in self.metrics)
+        return f"Evaluation({self.name!r}, method={self.method!r}, status={self.status!r}" + \
+            (f", {shown}" if shown else "") + ")"
+
+    def _repr_html_(self) -> str:
+        parts = [html_table(["", ""], self.design.summary_rows() if self.design is not None else
+                            [["method", self.method], ["status", self.status]], f"design {self.name}")]
+        if self.metrics:
+            parts.append(html_table(["metric", "value"], [[m, v] for m, v in self.metrics.items()],
+                                    "metrics (docs/metrics.md)"))
+        if self.modal is not None:
+            parts.append(self.modal._repr_html_())
+        return "".join(parts)
+
+    def to_dataframe(self):
+        """The metrics as a one-column table (index: metric, column: the design's name); needs pandas."""
+        return dataframe({self.name: [float(v) for v in self.metrics.values()]}, index=list(self.metrics))
 
 
 def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float = 60.0,

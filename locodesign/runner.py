@@ -16,6 +16,7 @@ from .designs import run_design
 from .designs.pole import open_loop
 from .errors import ProblemError, numerical_errors
 from .evaluate import Evaluation
+from .notebook import dataframe, html_table
 from .problem import Problem
 
 
@@ -30,6 +31,36 @@ class RunResult:
     @property
     def all_ok(self) -> bool:
         return all(ev.status == "ok" for ev in self.evaluations)
+
+    def _comparison(self) -> tuple[list[str], list[list]]:
+        """The report's comparison: one row per metric (in the report's order), one column per design."""
+        from .report.tables import METRIC_LABELS
+
+        present = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in self.evaluations)]
+        header = ["metric"] + [ev.name for ev in self.evaluations]
+        rows = [["status"] + [ev.status for ev in self.evaluations],
+                ["measures"] + [ev.design.measures if ev.design is not None else "-" for ev in self.evaluations]]
+        for m in present:
+            label, unit = METRIC_LABELS[m]
+            rows.append([label + (f" ({unit})" if unit else "")] + [ev.metrics.get(m) for ev in self.evaluations])
+        return header, rows
+
+    def __repr__(self) -> str:
+        name = getattr(self.problem, "path", None) or "problem"
+        lines = [f"RunResult({str(name)!r}, {len(self.evaluations)} designs)"]
+        lines += [f"  {ev!r}" for ev in self.evaluations]
+        return "\n".join(lines)
+
+    def _repr_html_(self) -> str:
+        header, rows = self._comparison()
+        return html_table(header, rows, "comparison (response metrics: docs/metrics.md)")
+
+    def to_dataframe(self):
+        """The comparison: index the metric keys of docs/metrics.md, one column per design (NaN where
+        a design has no such metric); needs pandas."""
+        keys = list(dict.fromkeys(m for ev in self.evaluations for m in ev.metrics))
+        return dataframe({ev.name: [float(ev.metrics.get(m, float("nan"))) for m in keys] for ev in self.evaluations},
+                         index=keys)
 
 
 def design_all(problem: Problem, names: list[str] | None = None,

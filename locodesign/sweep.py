@@ -26,6 +26,7 @@ from . import limits
 from .errors import ProblemError, clip, numerical_errors
 from .analysis.modal import rigid_tolerance
 from .model.region import REGION_TOL, Region
+from .notebook import dataframe, html_table
 
 MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
 RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
@@ -63,6 +64,34 @@ class SweepResult:
     def all_ok(self) -> bool:
         """Every design evaluated at every point, and every feasible speed task met."""
         return all(s == "ok" for s in self.status.values()) and not any(self.task_missed(n) for n in self.designs)
+
+    def __repr__(self) -> str:
+        designs = ", ".join(f"{name} {self.status.get(name, 'ok')}" for name in self.designs)
+        return f"SweepResult({len(self.mu)} x {len(self.k)} grid" + \
+            (f" + {len(self.samples)} samples" if self.samples is not None else "") + f"; {designs})"
+
+    def _repr_html_(self) -> str:
+        metrics = [m for m in ("spectral_abscissa", "min_damping", "in_region", "peak_deflection", "peak_force")
+                   if any(m in d for d in self.designs.values())]
+        rows = []
+        for name in self.designs:
+            w = self.worst(name)
+            rows.append([name, self.status.get(name, "ok"), len(self.failures.get(name, [])), self.task_missed(name)]
+                        + [w[m]["value"] if m in w else None for m in metrics])
+        return html_table(["design", "status", "failed points", "task missed"] + [f"worst {m}" for m in metrics],
+                          rows, f"sweep over {len(self.mu)} x {len(self.k)} (mu, k) points")
+
+    def to_dataframe(self):
+        """One row per design and grid point: ``design, mu, k`` and every metric (NaN where a point
+        failed); needs pandas."""
+        records = []
+        for name, metrics in self.designs.items():
+            arrays = {m: np.asarray(v, dtype=float) for m, v in metrics.items()}
+            for i, mu in enumerate(self.mu):
+                for j, k in enumerate(self.k):
+                    records.append({"design": name, "mu": float(mu), "k": float(k),
+                                    **{m: float(v[i, j]) for m, v in arrays.items()}})
+        return dataframe(records)
 
     def worst(self, name: str) -> dict:
         """Per metric, the worst value on the grid and where: largest spectral abscissa,

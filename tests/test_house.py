@@ -32,7 +32,7 @@ LAYERS = [
     {"design", "mpc"},
     {"analysis"},
     {"model"},
-    {"errors", "limits"},
+    {"errors", "limits", "notebook"},
 ]
 RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import locodesign as ld
+from locodesign.problem import problem_from_dict
 from locodesign.cli import main
 from locodesign.evaluate import speed_task_bound
 from locodesign.mpc.backends import Attempt
@@ -46,8 +47,10 @@ def test_force_limits_are_never_exceeded(force_limited):
         for start in (policy.task_start(problem.x0), problem.plant.B[:, 0]):
             run = policy.simulate(problem.plant, start, 30.0)
             assert run.ok, run.message
-            assert within_limits(run, policy) <= FORCE_TOL, spec.name
-            assert run.force_violation == within_limits(run, policy)
+            # Exactly within: an accepted move is clipped to the limits in newtons (not to
+            # scale * bound, which can round 1 ulp past them: the "exceeded by 7.105e-15").
+            assert within_limits(run, policy) == 0.0, spec.name
+            assert run.force_violation == 0.0
 
 
 def test_limits_are_active_in_the_problem_files(force_limited):
@@ -285,7 +288,7 @@ def test_mpc_json_follows_the_contract(tmp_path):
     assert {"design", "t", "x", "F", "status", "solve_time", "max_violation", "source", "recovered_steps",
             "fallback_steps"} <= set(data)
     assert len(data["t"]) == len(data["x"]) == len(data["F"]) == len(data["status"]) == 601
-    assert data["max_violation"] <= FORCE_TOL and max(abs(f) for f in data["F"]) <= 20.0 + FORCE_TOL
+    assert data["max_violation"] == 0.0 and max(abs(f) for f in data["F"]) <= 20.0
 
 
 def test_model_mismatch_from_the_command_line(tmp_path):
@@ -354,3 +357,18 @@ def test_two_powered_units_in_compare_mpc_and_sweep(tmp_path):
     assert entry["status"] == "ok" and entry["failed_points"] == 0
     assert np.nanmax(np.array(entry["max_force_violation"], dtype=float)) <= FORCE_TOL
     assert np.all(np.isfinite(np.array(entry["peak_force"], dtype=float)))
+
+
+@pytest.mark.parametrize("backend", ["daqp", "casadi", "cvxpy"])
+def test_a_saturated_move_is_exactly_at_its_limit(backend):
+    # F_max / scale * scale rounds past F_max for F_max = 5.7, scale = 20 (5.700000000000001): the
+    # applied move is clipped to the limit in newtons, so `mpc` never says "exceeded by 7e-15".
+    assert (5.7 / 20.0) * 20.0 > 5.7
+    problem = problem_from_dict({
+        "plant": {"M1": 50.0, "M2": 25.0, "k": 5.0, "mu": 0.002, "g": 9.8},
+        "design": [{"name": "m", "method": "mpc", "backend": backend, "dt": 0.1, "horizon": 20,
+                    "F_max": 5.7, "F_min": -20.0, "Q": [10.0, 1.0, 10.0, 1.0], "R": 0.01}]})
+    policy = ld.run_design(problem.plant, problem.designs[0], None).controller
+    run = policy.simulate(problem.plant, np.array([-1.0, -0.5, 0.0, 0.0]), 5.0)
+    assert run.ok and np.max(run.F[run.applied]) == 5.7   # the limit is active, and met exactly
+    assert run.force_violation == 0.0

@@ -12,7 +12,7 @@ import locodesign as ld
 from locodesign.cli import main
 from locodesign.designs.observers import kalman_gain
 from locodesign.model.sensors import Coordinates, Sensors
-from locodesign.problem import LqrSpec, MpcSpec, PlaceSpec, problem_from_dict
+from locodesign.problem import LqrSpec, MpcSpec, problem_from_dict
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 # LQR on deflection and velocities only: the train's position is nobody's business.

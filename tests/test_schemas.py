@@ -37,6 +37,8 @@ def test_results_json_of_the_paper_validates_and_writes_an_infinite_margin_as_in
     assert main(["compare", str(PROBLEMS / "paper.toml"), "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
     validate(results, "results.schema.json")
+    # The paper's plant (M1 = 50 kg engine, M2 = 25 kg car) as the report needs it to be written again.
+    assert results["problem"]["plant"]["masses"] == [50.0, 25.0] and results["problem"]["file"] == "paper.toml"
     paper = next(d for d in results["designs"] if d["name"] == "paper-gain")
     # Reference: python-control finds no -180 deg crossing of the loop g v1 (its gain margin is inf).
     plant = ld.load_problem(PROBLEMS / "paper.toml").plant

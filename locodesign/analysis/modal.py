@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..notebook import dataframe, html_table, number_text
+
 RIGID_BODY = "rigid-body"
 REAL = "real"
 OSCILLATORY = "oscillatory"
@@ -135,6 +137,37 @@ class ModalTable:
         """Smallest damping over the non-rigid modes."""
         moving = self.damping[self.moving]
         return float(moving.min()) if len(moving) else float("nan")
+
+    def _text_rows(self) -> tuple[list[str], list[list]]:
+        header = ["eigenvalue", "damping", "frequency (rad/s)", "mode"] + (["origin"] if self.origin else [])
+        rows = []
+        for i, (s, d, w, k) in enumerate(zip(self.poles, self.damping, self.frequency, self.kind)):
+            s = complex(s)
+            text = number_text(s.real) if s.imag == 0 else \
+                f"{number_text(s.real)} {'+' if s.imag > 0 else '-'} {number_text(abs(s.imag))}i"
+            rows.append([text, "-" if k == RIGID_BODY else number_text(float(d)), number_text(float(w)), k]
+                        + ([self.origin[i]] if self.origin else []))
+        return header, rows
+
+    def __repr__(self) -> str:
+        header, rows = self._text_rows()
+        widths = [max(len(str(c)) for c in column) for column in zip(header, *rows)]
+        line = lambda cells: "  ".join(str(c).rjust(w) for c, w in zip(cells, widths))
+        return "\n".join(["ModalTable(" + (f"dt={self.dt:g}" if self.dt else "continuous") + ")", line(header)]
+                         + [line(r) for r in rows])
+
+    def _repr_html_(self) -> str:
+        header, rows = self._text_rows()
+        return html_table(header, rows, "modal table" + (f" (sampled, dt = {self.dt:g} s)" if self.dt else ""))
+
+    def to_dataframe(self):
+        """One row per mode: ``eigenvalue`` (complex), ``damping``, ``frequency``, ``kind``
+        (and ``origin``); needs pandas."""
+        data = {"eigenvalue": np.asarray(self.poles, dtype=complex), "damping": np.asarray(self.damping),
+                "frequency": np.asarray(self.frequency), "kind": list(self.kind)}
+        if self.origin:
+            data["origin"] = list(self.origin)
+        return dataframe(data)
 
     def rows(self) -> list[dict]:
         """One dict per row: ``real, imag, damping, frequency, kind`` (and ``origin`` with a

@@ -82,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--design", action="append")
     p.add_argument("--workers", type=_workers, default=None, help="local worker processes (default: the cores)")
     p.add_argument("--scheduler", help="address of a running Dask scheduler, tcp://host:port")
+
+    p = sub.add_parser("report", help="write report.md and report.html again from DIR/results.json (no designing)")
+    p.add_argument("directory", metavar="DIR", help="an --out directory of `locodesign compare`")
     return parser
 
 
@@ -196,7 +199,14 @@ def cmd_sweep(args) -> int:
     return run_sweep_command(args, _load(args.problem), _console())
 
 
-_COMMANDS = {"eig": cmd_eig, "compare": cmd_compare, "mpc": cmd_mpc, "sweep": cmd_sweep}
+def cmd_report(args) -> int:
+    """``locodesign report DIR``: the report again from results.json (:mod:`.report`); the exit status."""
+    from .report import run_report_command
+
+    return run_report_command(args, _console())
+
+
+_COMMANDS = {"eig": cmd_eig, "compare": cmd_compare, "mpc": cmd_mpc, "sweep": cmd_sweep, "report": cmd_report}
 
 
 if __name__ == "__main__":

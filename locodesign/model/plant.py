@@ -14,10 +14,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from ..errors import ProblemError
+
+if TYPE_CHECKING:
+    from .sensors import Sensors
 
 def _readonly(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float)
@@ -92,7 +96,7 @@ class Plant:
     g: float = 9.8
     coupler_damping: tuple[float, ...] = ()
     powered: tuple[int, ...] = (0,)
-    sensors: "Sensors | None" = None
+    sensors: Sensors | None = None
 
     def __post_init__(self):
         masses = tuple(float(m) for m in self.masses)

@@ -79,7 +79,8 @@ def check(qp: CondensedQP, attempt: Attempt, theta) -> Checked:
                                    f"constraint by {row:.2g}", violation)
     # Within BOUND_TOL of the bounds: clip the roundoff so that an applied move is never above its limit.
     m = qp.n_inputs
-    F = np.clip(qp.first_move(w), qp.scale * qp.lbx[:m], qp.scale * qp.ubx[:m])
+    lower, upper = (qp.scale * qp.lbx[:m], qp.scale * qp.ubx[:m]) if qp.F_min is None else (qp.F_min, qp.F_max)
+    F = np.clip(qp.first_move(w), lower, upper)
     return Checked(F, w, attempt.words, violation)
 
 

@@ -186,6 +186,8 @@ class CondensedQP:
     n_disturbances: int = 0  # per scenario
     n_scenarios: int = 1
     plan: np.ndarray | None = None   # (N m, nw): the nominal scenario's move sequence in newtons
+    F_min: np.ndarray | None = None  # the force limits in newtons, exactly (scale * lbx may round past them)
+    F_max: np.ndarray | None = None
 
     def theta(self, x, F_prev, disturbances=None) -> np.ndarray:
         parts = [np.asarray(x, dtype=float), np.asarray(F_prev, dtype=float).reshape(self.n_inputs), [1.0]]
@@ -395,5 +397,6 @@ def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
     ubx = np.concatenate([ub_moves, np.full(n_slack, np.inf)])
     qp = CondensedQP(H, G, A, np.concatenate(lo0) if lo0 else np.zeros(0), cat(La, n_theta),
                      np.concatenate(up0) if up0 else np.zeros(0), cat(Ua, n_theta), lbx, ubx, n_moves,
-                     np.asarray(s.scale, dtype=float), m, plants[0].n_states, nd, S, plan)
+                     np.asarray(s.scale, dtype=float), m, plants[0].n_states, nd, S, plan,
+                     np.asarray(s.F_min, dtype=float), np.asarray(s.F_max, dtype=float))
     return qp, pieces

@@ -12,88 +12,159 @@ import html
 import re
 from pathlib import Path
 
-from ..model.plant import Plant
-from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, metrics_run,
-                     modal_header, modal_rows)
+import numpy as np
+
+from ..analysis.modal import ModalTable
+from .tables import (METRIC_LABELS, MODAL_HEADER, gain_text, markdown_table, metric_value, modal_header,
+                     modal_rows)
 from .text import markdown_text
 
 
-def plant_rows(plant: Plant) -> list[list[str]]:
+def problem_dict(problem) -> dict:
+    """What the report says of the problem, as results.json keeps it (``problem``): the file's
+    name, the plant, the uncertainty box and the sweep grid, so that ``locodesign report`` can
+    write the report again from results.json alone."""
+    plant = problem.plant
+    out = {"file": Path(problem.path).name if problem.path else None,
+           "plant": {"masses": list(plant.masses), "stiffness": list(plant.stiffness),
+                     "coupler_damping": list(plant.coupler_damping), "mu": plant.mu, "g": plant.g,
+                     "powered": list(plant.powered), "state_names": list(plant.state_names)},
+           "box": None, "sweep": None}
+    if problem.box is not None:
+        b = problem.box
+        out["box"] = {"mu": [b.mu.low, b.mu.high], "k": [b.k.low, b.k.high]}
+    if problem.sweep is not None:
+        sw = problem.sweep
+        out["sweep"] = {axis: {"min": r.min, "max": r.max, "n": r.n} for axis, r in (("mu", sw.mu), ("k", sw.k))}
+    return out
+
+
+def plant_rows(plant: dict) -> list[list[str]]:
     """The plant table of the report: masses, stiffness, friction, gravity, powered units."""
-    rows = [["masses (kg)", ", ".join(f"{m:g}" for m in plant.masses)],
-            ["coupler stiffness k (N/m)", ", ".join(f"{k:g}" for k in plant.stiffness)],
-            ["mu", f"{plant.mu:g}"], ["g (m/s^2)", f"{plant.g:g}"],
-            ["powered units (indices as in the file, from 0)", f"powered = {list(plant.powered)}"]]
-    if any(plant.coupler_damping):
-        rows.insert(2, ["coupler damping (N s/m)", ", ".join(f"{c:g}" for c in plant.coupler_damping)])
+    rows = [["masses (kg)", ", ".join(f"{m:g}" for m in plant["masses"])],
+            ["coupler stiffness k (N/m)", ", ".join(f"{k:g}" for k in plant["stiffness"])],
+            ["mu (s/m)", f"{plant['mu']:g}"], ["g (m/s^2)", f"{plant['g']:g}"],
+            ["powered units (indices as in the file, from 0)", f"powered = {list(plant['powered'])}"]]
+    if any(plant["coupler_damping"]):
+        rows.insert(2, ["coupler damping (N s/m)", ", ".join(f"{c:g}" for c in plant["coupler_damping"])])
     return rows
 
 
-def metric_rows(evaluations) -> tuple[list[str], list[list[str]]]:
+def _number(value) -> float | None:
+    return None if value is None else float(value)
+
+
+def modal_from_rows(rows) -> ModalTable | None:
+    """The modal table back from its results.json rows (``eigen``)."""
+    if rows is None:
+        return None
+    origin = tuple(r["origin"] for r in rows) if rows and all("origin" in r for r in rows) else None
+    return ModalTable(np.array([complex(r["real"], r["imag"]) for r in rows], dtype=complex),
+                      np.array([np.nan if r["damping"] is None else r["damping"] for r in rows], dtype=float),
+                      np.array([r["frequency"] for r in rows], dtype=float), tuple(r.get("kind", "") for r in rows),
+                      origin=origin)
+
+
+def metric_rows(designs: list[dict]) -> tuple[list[str], list[list[str]]]:
     """The comparison table: a header and one row per metric, one column per design."""
-    names = [m for m in METRIC_LABELS if any(m in ev.metrics for ev in evaluations)]
-    header = ["metric"] + [markdown_text(ev.name) for ev in evaluations]
-    rows = [["measures"] + [markdown_text(ev.design.measures) if ev.design is not None else "-" for ev in evaluations],
-            ["response metrics from"] + [metrics_run(ev) for ev in evaluations]]
+    metrics = [d.get("metrics") or {} for d in designs]
+    names = [m for m in METRIC_LABELS if any(m in ms for ms in metrics)]
+    header = ["metric"] + [markdown_text(d["name"]) for d in designs]
+    rows = [["measures"] + [markdown_text(d.get("measures", "-")) for d in designs],
+            ["response metrics from"] + [markdown_text(d.get("metrics_from", "-")) for d in designs]]
     for m in names:
         label, unit = METRIC_LABELS[m]
         rows.append([f"{label}" + (f" ({unit})" if unit else "")] +
-                    [metric_value(m, ev.metrics.get(m)) if ev.status == "ok" else ev.status for ev in evaluations])
+                    [metric_value(m, _number(ms.get(m))) if d["status"] == "ok" else d["status"]
+                     for d, ms in zip(designs, metrics)])
     return header, rows
 
 
-def certificate_text(design) -> str:
-    """A design's certificate in one line: PASSED or FAILED, the checks and what was checked."""
-    cert = design.certificate if design else None
+def certificate_text(cert: dict | None) -> str:
+    """A design's certificate (results.json's ``certificate``) in one line: PASSED or FAILED, the
+    checks and what was checked."""
     if cert is None:
         return "no certificate"
-    checks = ", ".join(f"{k} = {v:.3g}" for k, v in cert.checks.items())
-    return f"{'PASSED' if cert.passed else 'FAILED'} ({cert.kind}: {checks}). {cert.notes}"
+    checks = ", ".join(f"{k} = -" if v is None else f"{k} = {float(v):.3g}" for k, v in cert["checks"].items())
+    return f"{'PASSED' if cert['passed'] else 'FAILED'} ({cert['kind']}: {checks}). {cert['notes']}"
 
 
-def markdown_report(result, figures: dict[str, str], extra_sections: list[str] = ()) -> str:
+def markdown_report(results: dict, figures: dict[str, str], timings: dict | None = None) -> str:
     """report.md: :func:`markdown_body` and the figures (``title -> file name``) as images."""
-    out = [markdown_body(result, extra_sections), "## Figures", ""]
+    out = [markdown_body(results, timings), "## Figures", ""]
     for title, name in figures.items():
         out += [f"### {markdown_text(title)}", "", f"![{markdown_text(title)}]({name})", ""]
     return "\n".join(out)
 
 
-def markdown_body(result, extra_sections: list[str] = ()) -> str:
-    """Everything of the report but the figures, as Markdown; problem-file text escaped."""
-    problem = result.problem
-    title = markdown_text(Path(problem.path).name) if problem.path else "problem"
+def markdown_body(results: dict, timings: dict | None = None) -> str:
+    """Everything of the report but the figures, as Markdown, from results.json's content (read
+    back with :func:`~locodesign.report.results.from_json`) and timings.json's; problem-file text
+    escaped."""
+    problem = results["problem"]
+    plant = problem["plant"]
+    title = markdown_text(problem["file"]) if problem.get("file") else "problem"
     out = [f"# locodesign report: {title}", "",
-           "Feedback convention: u = -K x. State x = [" + ", ".join(problem.plant.state_names) + "].", "",
-           "## Plant", "", markdown_table(["parameter", "value"], plant_rows(problem.plant)), ""]
-    if problem.box is not None:
-        b = problem.box
-        out += [f"Uncertainty box: mu in [{b.mu.low:g}, {b.mu.high:g}], k in [{b.k.low:g}, {b.k.high:g}] N/m.", ""]
-    out += ["## Open loop", "", markdown_table(MODAL_HEADER, modal_rows(result.open_loop.modal)), ""]
-    header, rows = metric_rows(result.evaluations)
+           "Feedback convention: u = -K x. State x = [" + ", ".join(map(markdown_text, plant["state_names"])) + "].",
+           "", "## Plant", "", markdown_table(["parameter", "value"], plant_rows(plant)), ""]
+    if problem.get("box") is not None:
+        b = problem["box"]
+        out += [f"Uncertainty box: mu in [{b['mu'][0]:g}, {b['mu'][1]:g}], k in [{b['k'][0]:g}, {b['k'][1]:g}] N/m.",
+                ""]
+    out += ["## Open loop", "",
+            markdown_table(MODAL_HEADER, modal_rows(modal_from_rows(results["open_loop"]["eigen"]))), ""]
+    designs = results["designs"]
+    header, rows = metric_rows(designs)
     out += ["## Comparison", "", "Response metrics of the unit force impulse on the engine (1 N s; the paper's "
             "Figs. 2 and 5), except for a speed-task MPC: its run from rest to v_ref (the row \"response metrics "
             "from\" says which).", "", markdown_table(header, rows), ""]
-    for ev in result.evaluations:
-        out += [f"## {markdown_text(ev.name)} ({ev.method})", "", f"Status: **{ev.status}**"
-                + (f": {markdown_text(ev.reason)}" if ev.reason else ""), ""]
-        if ev.task:
+    for d in designs:
+        out += [f"## {markdown_text(d['name'])} ({markdown_text(d['method'])})", "", f"Status: **{d['status']}**"
+                + (f": {markdown_text(d['message'])}" if d.get("message") else ""), ""]
+        if d.get("task"):
             out += [markdown_table(["plant (mu, k)", "speed task", "v1 at the end (m/s)", "time to the band (s)"],
-                                   [[f"({t.mu:g}, {t.k:g})", "met" if t.met else ("limits cannot" if not t.feasible
-                                                                                else "MISSED"),
-                                     f"{t.final_speed:.4g}", f"{t.time_to_band:.4g}"] for t in ev.task]), ""]
-        if ev.K is not None:
-            out += [f"K = {gain_text(ev.K)}", ""]
-        if ev.design and ev.design.solver:
-            s = ev.design.solver
-            out += [f"Solver: {markdown_text(s.name)}, status {markdown_text(repr(s.status))}"
-                    + (f", {s.iterations} iterations" if s.iterations is not None else "")
-                    + (f", {s.solve_time * 1e3:.3g} ms" if s.solve_time else ""), ""]
-        out += [f"Certificate: {markdown_text(certificate_text(ev.design))}", ""]
-        if ev.modal is not None:
-            out += [markdown_table(modal_header(ev.modal), modal_rows(ev.modal)), ""]
-    out += list(extra_sections)
+                                   [[f"({t['mu']:g}, {t['k']:g})", "met" if t["met"] else
+                                     ("limits cannot" if not t["feasible"] else "MISSED"),
+                                     _fmt4(t["final_speed"]), _fmt4(t["time_to_band"])] for t in d["task"]]), ""]
+        if d.get("K") is not None:
+            out += [f"K = {gain_text(np.array(d['K'], dtype=float))}", ""]
+        s = d.get("solver")
+        if s:
+            solve_time = ((timings or {}).get(d["name"]) or {}).get("solve_time")
+            out += [f"Solver: {markdown_text(s['name'])}, status {markdown_text(repr(s['status']))}"
+                    + (f", {s['iterations']} iterations" if s.get("iterations") is not None else "")
+                    + (f", {float(solve_time) * 1e3:.3g} ms" if solve_time else ""), ""]
+        out += [f"Certificate: {markdown_text(certificate_text(d.get('certificate')))}", ""]
+        table = modal_from_rows(d.get("eigen"))
+        if table is not None:
+            out += [markdown_table(modal_header(table), modal_rows(table)), ""]
+    out += robustness_section(results.get("robustness") or [], problem.get("sweep"))
     return "\n".join(out)
+
+
+def _fmt4(value) -> str:
+    return "-" if value is None else f"{float(value):.4g}"
+
+
+def robustness_section(rows, sweep: dict | None) -> list[str]:
+    """The report's ranking of the designs over the [sweep] grid (Markdown lines)."""
+    if not rows or sweep is None:
+        return []
+    header = ["rank", "design", "worst max Re s (1/s)", "at (mu, k)", "worst min damping", "in its region everywhere"]
+    body = [[str(r["rank"]), markdown_text(r["name"]), _sci(r["worst_spectral_abscissa"]),
+             "-" if r["at"] is None else f"({r['at'][0]:.4g}, {r['at'][1]:.4g})", _sci(r["worst_min_damping"]),
+             ("yes" if r["all_in_region"] else "no") + f" ({markdown_text(r['region'])})"]
+            for r in rows]
+    mu, k = sweep["mu"], sweep["k"]
+    return ["## Robustness over the [sweep] grid", "",
+            f"mu in [{mu['min']:g}, {mu['max']:g}] ({mu['n']} points), k in [{k['min']:g}, {k['max']:g}] "
+            f"({k['n']} points); rigid-body modes excluded. Ranked by the worst spectral abscissa. "
+            "`locodesign sweep` adds response metrics and one figure per metric (sweep.html).", "",
+            markdown_table(header, body), ""]
+
+
+def _sci(value) -> str:
+    return "-" if value is None or value != value else f"{float(value):.4e}"
 
 
 _ESCAPED = re.compile(r"\\([!-/:-@\[-`{-~])")   # a backslash before ASCII punctuation

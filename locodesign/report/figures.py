@@ -1,7 +1,8 @@
 """Matplotlib figures of evaluations (the paper's Figs. 2-7 and more).
 
-Every function takes evaluations and a path, draws with the non-interactive
-Agg backend and returns the path; nothing here solves anything.  Design names
+Every ``draw_*`` function takes evaluations and returns a matplotlib Figure (made without
+pyplot, so no backend is switched: a notebook shows it inline); every ``*_figure`` saves one to
+a path and returns the path.  Nothing here solves anything.  Design names
 go through :func:`~locodesign.report.text.plot_label` (no mathtext, one line),
 and data through :func:`_shown` (an unstable response overflows: what cannot
 be drawn is left out rather than breaking the axes).
@@ -25,19 +26,19 @@ def _shown(y) -> np.ndarray:
     return np.where(np.isfinite(y) & (np.abs(y) < PLOT_LIMIT), y, np.nan)
 
 
-def _plt():
-    import matplotlib
+def _figure(rows: int, cols: int, figsize, **kw):
+    """A figure and its axes, made without pyplot: no GUI backend is chosen, nothing stays in
+    pyplot's registry (a library must not switch a notebook's backend), and a notebook shows the
+    returned figure inline."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    fig = Figure(figsize=figsize, layout="constrained")
+    return fig, fig.subplots(rows, cols, **kw)
 
 
 def _save(fig, path) -> Path:
     path = Path(path)
     fig.savefig(path, dpi=110, bbox_inches="tight", metadata={"Software": None})
-    _plt().close(fig)
     return path
 
 
@@ -87,9 +88,8 @@ def _s_axes(ax, title=None):
 
 def draw_response(evaluations, kind: str, title: str | None = None):
     """v1, coupler deflection and F of one response kind, every design overlaid (one colour each)."""
-    plt = _plt()
     palette = colors(evaluations)
-    fig, axes = plt.subplots(3, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
+    fig, axes = _figure(3, 1, (9, 7.5), sharex=True)
     for ev in evaluations:
         r = ev.responses.get(kind)
         if r is None:
@@ -121,13 +121,11 @@ def draw_per_design(evaluations, kind: str, title: str):
 
     Returns ``None`` when no design has that response.
     """
-    plt = _plt()
     rows = [ev for ev in evaluations if ev.responses.get(kind) is not None]
     if not rows:
         return None
     palette = colors(evaluations)
-    fig, axes = plt.subplots(len(rows), 3, figsize=(13, 1.9 * len(rows) + 0.9), sharex=True, squeeze=False,
-                             constrained_layout=True)
+    fig, axes = _figure(len(rows), 3, (13, 1.9 * len(rows) + 0.9), sharex=True, squeeze=False)
     for (ax_f, ax_d, ax_v), ev in zip(axes, rows):
         r = ev.responses[kind]
         color = palette[ev.name]
@@ -174,9 +172,8 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
 
 def draw_bode(evaluations, title: str = "Bode: force on the engine to v1"):
     """Magnitude (dB) and phase (deg) of the closed loop from an engine force to v1."""
-    plt = _plt()
     palette = colors(evaluations)
-    fig, (ax_m, ax_p) = plt.subplots(2, 1, figsize=(9, 6), sharex=True, constrained_layout=True)
+    fig, (ax_m, ax_p) = _figure(2, 1, (9, 6), sharex=True)
     for ev in evaluations:
         f = ev.frequency
         if f is None:
@@ -211,9 +208,8 @@ def zoom_box(poles) -> tuple[float, float, float, float]:
 def draw_root_locus(evaluations):
     """Root locus of ``u = -g v1``: the whole locus and a zoom on the slow oscillatory branches, with
     open-loop poles (x), the loop's zeros (o) and the closed-loop poles of output-gain designs (x)."""
-    plt = _plt()
     palette = colors(evaluations)
-    fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    fig, (ax_all, ax_zoom) = _figure(1, 2, (13, 5.5))
     locus = next((ev.root_locus for ev in evaluations if ev.root_locus is not None), None)
     for ax in (ax_all, ax_zoom):
         if locus is not None:
@@ -247,9 +243,8 @@ def root_locus_figure(evaluations, path) -> Path:
 def draw_pole_map(evaluations):
     """Closed-loop poles of every design in one s-plane (x, one colour per design), legend outside;
     a second panel zooms on the slow poles."""
-    plt = _plt()
     palette = colors(evaluations)
-    fig, (ax_all, ax_zoom) = plt.subplots(1, 2, figsize=(13, 5.5), constrained_layout=True)
+    fig, (ax_all, ax_zoom) = _figure(1, 2, (13, 5.5))
     slow = []
     for ax in (ax_all, ax_zoom):
         for ev in evaluations:
@@ -295,12 +290,13 @@ def draw_small_multiples(mu, k, maps: dict, title: str, box=None, nominal=None, 
 
     ``maps`` is ``design -> values[i_mu][i_k]``, ``worst`` is ``design -> (mu, k)``.
     """
-    plt = _plt()
     names = list(maps)
     cols = min(3, len(names))
     rows = -(-len(names) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.3 * cols + 1.2, 3.6 * rows + 0.6), squeeze=False,
-                             sharex=True, sharey=True, constrained_layout=True)
+    fig, axes = _figure(rows, cols, (4.3 * cols + 1.2, 3.6 * rows + 0.6), squeeze=False, sharex=True,
+                        sharey=True)
+    from matplotlib.patches import Rectangle
+
     data = {name: _shown(values).T for name, values in maps.items()}
     vmin, vmax = color_range(np.concatenate([d.ravel() for d in data.values()]))
     mesh = None
@@ -308,7 +304,7 @@ def draw_small_multiples(mu, k, maps: dict, title: str, box=None, nominal=None, 
         mesh = ax.pcolormesh(mu, k, np.ma.masked_invalid(data[name]), shading="auto", cmap="viridis",
                              vmin=vmin, vmax=vmax)
         if box is not None:
-            ax.add_patch(plt.Rectangle((box.mu.low, box.k.low), box.mu.high - box.mu.low,
+            ax.add_patch(Rectangle((box.mu.low, box.k.low), box.mu.high - box.mu.low,
                                        box.k.high - box.k.low, fill=False, ec="w", lw=1.5, ls="--",
                                        label="[uncertainty] box"))
         if nominal is not None:

@@ -18,6 +18,8 @@ import numpy as np
 
 from typing import TYPE_CHECKING
 
+from .tables import metrics_run
+
 if TYPE_CHECKING:
     from ..evaluate import Evaluation
     from ..analysis.modal import ModalTable
@@ -127,6 +129,8 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
         "certificate": certificate_dict(design.certificate if design else None),
         "solver": solver_dict(design.solver if design else None),
         "message": ev.reason,
+        "measures": design.measures if design is not None else "-",
+        "metrics_from": metrics_run(ev),
     }
     if ev.task:
         out["task"] = [result.as_dict() for result in ev.task]
@@ -140,10 +144,14 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
 
 
 def results_dict(open_loop: Evaluation, evaluations: list[Evaluation], with_metrics: bool = True,
-                 extra: dict | None = None) -> dict:
-    """results.json: the open loop's modal table and every design (the contract in DESIGN.md)."""
+                 extra: dict | None = None, problem: dict | None = None) -> dict:
+    """results.json: the open loop's modal table and every design (the contract in DESIGN.md);
+    with ``problem`` (:func:`~locodesign.report.document.problem_dict`) what the report needs to be
+    written again from this file alone."""
     out = {"open_loop": {"eigen": eigen_rows(open_loop.modal)},
            "designs": [design_dict(ev, with_metrics) for ev in evaluations]}
+    if problem is not None:
+        out["problem"] = jsonable(problem)
     if extra:
         out.update(jsonable(extra))
     return out

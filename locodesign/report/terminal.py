@@ -9,6 +9,7 @@ from __future__ import annotations
 from rich.table import Table
 
 from .document import certificate_text
+from .results import certificate_dict
 from .tables import gain_text, modal_header, modal_rows
 from .text import console_text
 
@@ -35,7 +36,8 @@ def print_modal_tables(console, result, digits: int = 3) -> None:
         if ev.status != "ok" or ev.reason:
             console.print(f"  status: {ev.status}" + (f": {console_text(ev.reason)}" if ev.reason else ""))
         console.print(f"  K = {gain_text(ev.K)}")
-        console.print(f"  certificate: {console_text(certificate_text(ev.design))}")
+        cert = certificate_dict(ev.design.certificate if ev.design else None)
+        console.print(f"  certificate: {console_text(certificate_text(cert))}")
 
 
 SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_time_v1": "Ts v1 s",
