@@ -42,26 +42,61 @@ def _performance_loop(plant, K, Qx, R):
 
 
 def closed_loop_h2_squared(plant: Plant, K, B1, Qx, R) -> float:
-    """``||T_zw||_2^2 = trace(B1' P B1)``, ``Acl' P + P Acl + Ccl' Ccl = 0`` (numpy/scipy)."""
+    """``||T_zw||_2^2`` of ``u = -K x`` (:func:`h2_squared` of ``(A - BK, B1, C1 - D12 K)``)."""
+    Acl, Ccl = _performance_loop(plant, K, Qx, R)
+    return h2_squared(Acl, B1, Ccl)
+
+
+def h2_squared(A, B, C) -> float:
+    """``||C (sI - A)^-1 B||_2^2 = trace(B' P B)``, ``A' P + P A + C' C = 0`` (scipy; A stable)."""
     from scipy.linalg import solve_continuous_lyapunov
 
-    Acl, Ccl = _performance_loop(plant, K, Qx, R)
-    P = solve_continuous_lyapunov(Acl.T, -Ccl.T @ Ccl)
-    return float(np.trace(B1.T @ P @ B1))
+    P = solve_continuous_lyapunov(A.T, -C.T @ C)
+    return float(np.trace(B.T @ P @ B))
 
 
 def closed_loop_hinf_norm(plant: Plant, K, B1, Qx, R, n_grid: int = 4000) -> float:
-    """``max_w sigma_max(Ccl (jw - Acl)^-1 B1)``: a log grid, then the best point refined."""
-    from scipy.optimize import minimize_scalar
+    """``||T_zw||_inf`` of ``u = -K x`` (:func:`hinf_norm` of ``(A - BK, B1, C1 - D12 K)``)."""
+    Acl, Ccl = _performance_loop(plant, K, Qx, R)
+    return hinf_norm(Acl, B1, Ccl, n_grid)
 
+
+def hinf_norm(A, B, C, n_grid: int = 400, rtol: float = 1e-10) -> float:
+    """``max_w sigma_max(C (jw - A)^-1 B)`` of a stable system (``inf`` if A is not stable).
+
+    A log grid around the poles' frequencies (and the poles' own) gives a lower bound
+    ``g``; then the Hamiltonian iteration of Bruinsma & Steinbuch (Systems & Control
+    Letters 14, 1990): ``gamma = (1 + 2 rtol) g`` is a singular value at ``w`` iff
+    ``jw`` is an eigenvalue of ``[[A, B B'/gamma], [-C'C/gamma, -A']]``; the midpoints
+    between those frequencies raise ``g`` until no such eigenvalue is left.  The value
+    returned is that last ``gamma``, an upper bound within ``2 rtol``.
+
+    Examples
+    --------
+    >>> round(hinf_norm(np.array([[-1.0]]), np.array([[1.0]]), np.array([[2.0]])), 8)   # 2 / (s + 1)
+    2.0
+    """
     from ...analysis.frequency import frequency_response
 
-    Acl, Ccl = _performance_loop(plant, K, Qx, R)
-    w = np.abs(np.linalg.eigvals(Acl))
-    omega = np.concatenate([[0.0], np.logspace(np.log10(w.min()) - 3, np.log10(w.max()) + 3, n_grid)])
-    sigma = lambda om: np.linalg.norm(frequency_response(Acl, B1, Ccl, np.atleast_1d(om)), ord=2, axis=(1, 2))
-    values = sigma(omega)
-    i = int(np.argmax(values))
-    lo, hi = omega[max(i - 1, 0)], omega[min(i + 1, len(omega) - 1)]
-    res = minimize_scalar(lambda om: -sigma(om)[0], bounds=(lo, hi), method="bounded", options={"xatol": 1e-12})
-    return float(max(values[i], -res.fun))
+    poles = np.linalg.eigvals(A)
+    if poles.real.max() >= 0:
+        return float("inf")
+    sigma = lambda om: np.linalg.norm(frequency_response(A, B, C, np.atleast_1d(om)), ord=2, axis=(1, 2))
+    w = np.abs(poles)
+    omega = np.concatenate([[0.0], np.abs(poles.imag), w,
+                            np.logspace(np.log10(w.min()) - 3, np.log10(w.max()) + 3, n_grid)])
+    lower = float(sigma(omega).max())
+    BB, CC = B @ B.T, C.T @ C
+    for _ in range(30):
+        gamma = (1 + 2 * rtol) * lower
+        eig = np.linalg.eigvals(np.block([[A, BB / gamma], [-CC / gamma, -A.T]]))
+        # Loose on purpose: a pair of crossings near the peak is nearly double, and its computed
+        # eigenvalues leave the axis by ~sqrt(eps); a false one only costs an evaluation of sigma.
+        on_axis = np.sort(eig.imag[np.abs(eig.real) <= 1e-6 * np.maximum(1.0, np.abs(eig))])
+        if len(on_axis) < 2:
+            return gamma
+        best = float(sigma(np.abs(0.5 * (on_axis[1:] + on_axis[:-1]))).max())
+        if best <= lower:
+            return gamma
+        lower = best
+    return gamma
