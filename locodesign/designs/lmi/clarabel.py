@@ -13,6 +13,8 @@ checks that both reach the same optimum.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy import sparse
 
@@ -20,12 +22,18 @@ SQRT2 = np.sqrt(2.0)
 
 
 def svec(M: np.ndarray) -> np.ndarray:
-    """Upper triangle by columns, off-diagonals times sqrt(2) (Clarabel's PSDTriangleCone)."""
-    d = M.shape[0]
+    """Upper triangle by columns, off-diagonals times sqrt(2) (Clarabel's PSDTriangleCone);
+    of every matrix of a stack along the last two axes."""
+    r, c, weight = _svec_indices(M.shape[-1])
+    return M[..., r, c] * weight
+
+
+@lru_cache(maxsize=64)
+def _svec_indices(d: int):
     rows, cols = np.triu_indices(d)
     order = np.lexsort((rows, cols))          # column-major over the upper triangle
     r, c = rows[order], cols[order]
-    return M[r, c] * np.where(r == c, 1.0, SQRT2)
+    return r, c, np.where(r == c, 1.0, SQRT2)
 
 
 class AffineLmi:
@@ -39,6 +47,11 @@ class AffineLmi:
     symmetric : iterable of str
         Names of the square unknowns that are symmetric (their upper triangle, row by
         row, is in x).
+    batched : bool
+        Evaluate every block function once, on stacks of unknowns (a leading axis: zero,
+        then every basis vector; a scalar as shape ``(k, 1, 1)``): the function must then
+        broadcast (``@``, ``swapaxes``, :func:`.blocks.stacked_block`).  Otherwise it is
+        called once per basis vector on plain arrays.
 
     Examples
     --------
@@ -49,9 +62,10 @@ class AffineLmi:
     2.0
     """
 
-    def __init__(self, shapes: dict, symmetric=()):
+    def __init__(self, shapes: dict, symmetric=(), batched: bool = False):
         self.shapes = dict(shapes)
         self.symmetric = set(symmetric)
+        self.batched = batched
         self._slices = {}
         start = 0
         for name, shape in self.shapes.items():
@@ -65,18 +79,23 @@ class AffineLmi:
         self._A, self._b, self._cones = [], [], []
 
     def unknowns(self, x) -> dict:
-        """The unknowns of the vector ``x``: name -> array (a float for a scalar)."""
+        """The unknowns of ``x`` (one vector, or a stack of them along the last axis): name -> array
+        (a float for a scalar of one vector)."""
+        x = np.asarray(x, dtype=float)
+        lead = x.shape[:-1]
         out = {}
         for name, shape in self.shapes.items():
-            values = x[self._slices[name]]
+            values = x[..., self._slices[name]]
             if name in self.symmetric:
-                M = np.zeros(shape)
-                M[np.triu_indices(shape[0])] = values
-                out[name] = M + np.triu(M, 1).T
+                rows, cols = np.triu_indices(shape[0])
+                M = np.zeros(lead + shape)
+                M[..., rows, cols] = values
+                M[..., cols, rows] = values
+                out[name] = M
             elif shape == ():
-                out[name] = values[0]
+                out[name] = values[..., 0].reshape(lead + (1, 1)) if lead else float(values[0])
             else:
-                out[name] = values.reshape(shape)
+                out[name] = values.reshape(lead + shape)
         return out
 
     def _basis(self):
@@ -87,21 +106,35 @@ class AffineLmi:
             e[i] = 1.0
             yield self.unknowns(e)
 
+    def _evaluate(self, fn):
+        """``fn`` at zero and at every basis vector, stacked along a leading axis (a dict of stacks
+        when fn returns a dict), batched or one call at a time."""
+        if self.batched:
+            return fn(**self.unknowns(np.vstack([np.zeros(self.n_x), np.eye(self.n_x)])))
+        values = [fn(**v) for v in self._basis()]
+        if isinstance(values[0], dict):
+            return {name: np.stack([np.atleast_2d(v[name]) for v in values]) for name in values[0]}
+        return np.asarray(values, dtype=float)
+
     def linear(self, fn) -> np.ndarray:
         """The cost vector c of an affine scalar ``fn(**unknowns)`` (its constant dropped)."""
-        values = [float(fn(**v)) for v in self._basis()]
-        return np.asarray(values[1:]) - values[0]
+        values = np.reshape(self._evaluate(fn), (self.n_x + 1,))
+        return values[1:] - values[0]
 
     def add_psd(self, fn, shift: float = 0.0):
         """Require ``fn(**unknowns) - shift I`` to be positive semidefinite (fn affine, symmetric)."""
-        basis = self._basis()
-        F0 = np.atleast_2d(fn(**next(basis)))
-        d = F0.shape[0]
-        columns = [svec(np.atleast_2d(fn(**v)) - F0) for v in basis]
-        # s = b - A x = svec(F(x) - shift I)  ->  b = svec(F0 - shift I), A = -[svec(F_i)]
-        self._A.append(-np.column_stack(columns))
-        self._b.append(svec(F0 - shift * np.eye(d)))
-        self._cones.append(d)
+        self.add_psd_blocks(lambda **v: {"block": fn(**v)}, {"block": shift})
+
+    def add_psd_blocks(self, fn, shifts: dict):
+        """Require every block ``fn(**unknowns)[name] - shifts[name] I`` to be positive semidefinite:
+        one PSD cone each, from one evaluation of ``fn`` per basis vector (or one in all, batched)."""
+        for name, F in self._evaluate(fn).items():
+            F = np.broadcast_to(F, (self.n_x + 1,) + F.shape[-2:])
+            d = F.shape[-1]
+            # s = b - A x = svec(F(x) - shift I)  ->  b = svec(F0 - shift I), A = -[svec(F_i)]
+            self._A.append(-svec(F[1:] - F[0]).T)
+            self._b.append(svec(F[0] - shifts[name] * np.eye(d)))
+            self._cones.append(d)
 
     def solve(self, cost: np.ndarray, tol: float = 1e-8, max_iter: int = 200):
         """Clarabel's solution object (``x``, ``status``, ``iterations``, ``solve_time``)."""
