@@ -442,7 +442,11 @@ class _PerformanceSpec(DesignSpec, RegionKeys, ObserverKeys):
         super().check(plant, problem, where)
         _check_weights(self, plant, where)
         if problem.sensors is not None and self.observer is None:
-            return   # with [sensors] and no observer: full-order output feedback by LMI
+            # With [sensors] and no observer: full-order output feedback by LMI.
+            from ..designs.lmi.output import check_output_feedback_spec
+
+            check_output_feedback_spec(plant, self, where)
+            return
         self.check_observer(plant, problem, where)
 
 

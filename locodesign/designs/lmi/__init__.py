@@ -127,8 +127,18 @@ def _performance_problem(plant, spec, box, objective):
     return LmiProblem(_vertices(plant, box, spec.robust), np.asarray(plant.B), region, objective, B1, Qx, R), region
 
 
+def _output_feedback(plant, spec) -> bool:
+    """With [sensors] and no observer, h2 and hinf are full-order output feedback (:mod:`.output`)."""
+    return getattr(plant, "sensors", None) is not None and getattr(spec, "observer", None) is None
+
+
 def h2(plant: Plant, spec, box=None) -> Design:
-    """H2 (guaranteed-cost) state feedback, optionally with a pole region and robust over the box."""
+    """H2 (guaranteed-cost) state feedback, optionally with a pole region and robust over the box;
+    with ``plant.sensors`` and no observer, full-order output feedback (:func:`.output.output_feedback`)."""
+    if _output_feedback(plant, spec):
+        from .output import output_feedback
+
+        return output_feedback(plant, spec, "h2")
     problem, region = _performance_problem(plant, spec, box, "h2")
     result = solve_lmi(problem, tol=1e-10)
     extra = {"robust": spec.robust}
@@ -152,7 +162,12 @@ def h2(plant: Plant, spec, box=None) -> Design:
 
 
 def hinf(plant: Plant, spec, box=None) -> Design:
-    """H-infinity state feedback (bounded real lemma), optionally with a region, robust over the box."""
+    """H-infinity state feedback (bounded real lemma), optionally with a region, robust over the box;
+    with ``plant.sensors`` and no observer, full-order output feedback (:func:`.output.output_feedback`)."""
+    if _output_feedback(plant, spec):
+        from .output import output_feedback
+
+        return output_feedback(plant, spec, "hinf")
     problem, region = _performance_problem(plant, spec, box, "hinf")
     infimum = solve_lmi(problem)
     result = infimum
