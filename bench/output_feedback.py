@@ -1,0 +1,70 @@
+"""Wall time of the output-feedback designs on the paper plant (issue 12).
+
+``hinf_output_s``: the full-order H-infinity output-feedback design (two LMI solves: the
+infimum, then gamma = 1.005 x infimum with the coupling margin; the numpy certificate
+included) measuring v1 and coupler_force1, median of repeated runs in one process.
+Each measurement is a small function returning seconds; ``main`` collects them in one dict.
+
+Run:  python bench/output_feedback.py
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from dataclasses import replace
+
+import locodesign as ld
+from locodesign.model.sensors import Sensors
+from locodesign.problem import HinfSpec
+
+# Q on the deflection and the velocities (the sensors cannot see the position), R on the force.
+Q_RELATIVE = [[10.0, 0.0, -10.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-10.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
+
+
+def median_time(fn, repeat: int) -> float:
+    """Median wall time of ``fn()`` in seconds, after one warm-up call (imports)."""
+    fn()
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _hinf_output():
+    plant = replace(ld.Plant.paper(), sensors=Sensors(("v1", "coupler_force1"), (1e-4, 0.5), 1.0))
+    spec = HinfSpec(name="hinf-output", method="hinf", Q=Q_RELATIVE, R=0.01)
+    return lambda: ld.run_design(plant, spec)
+
+
+def hinf_output_s(repeat: int = 21) -> float:
+    """The H-infinity output-feedback design on the paper plant with v1 and coupler_force1, s."""
+    run = _hinf_output()
+    design = run()
+    if not design.ok:
+        raise RuntimeError(f"the benchmarked design is {design.status}: {design.message}")
+    return median_time(run, repeat)
+
+
+def hinf_output_parts(repeat: int = 21) -> dict:
+    """Of that design: the median seconds inside Clarabel and assembling the LMIs (both solves)."""
+    run = _hinf_output()
+    run()
+    solver = [run().solver for _ in range(repeat)]
+    return {"hinf_output_clarabel_s": statistics.median(s.solve_time for s in solver),
+            "hinf_output_assembly_s": statistics.median(s.build_time for s in solver)}
+
+
+def main() -> None:
+    results = {"hinf_output_s": hinf_output_s(), **hinf_output_parts()}
+    print(f"H-infinity output feedback, paper plant, v1 + coupler_force1: {results['hinf_output_s'] * 1e3:.1f} ms "
+          f"(median; two LMI solves: Clarabel {results['hinf_output_clarabel_s'] * 1e3:.1f} ms, assembly "
+          f"{results['hinf_output_assembly_s'] * 1e3:.1f} ms; the rest is the numpy certificate)")
+    print(json.dumps({k: round(v, 5) for k, v in results.items()}))
+
+
+if __name__ == "__main__":
+    main()
