@@ -226,6 +226,18 @@ def test_what_output_feedback_cannot_do_is_refused(keys, key):
         assert e.value.key == key
 
 
+@pytest.mark.parametrize("plant, Q, key", [
+    # A position sensor sees the rigid-body mode: a Q that does not weight it leaves a zero at s = 0.
+    (sensed(("x1", "v1"), (1e-4, 1e-4)), Q_RELATIVE, "Q"),
+    # One unit measuring its speed: its position is undetectable (and there is no deflection to work in).
+    (replace(Plant((50.0,), ()), sensors=Sensors(("v1",), (1e-4,), 1.0)), [0.0, 1.0], "sensors.measured"),
+])
+def test_no_optimum_or_no_stabilising_controller_is_refused(plant, Q, key):
+    with pytest.raises(ProblemError, match="s = 0 ") as e:
+        ld.run_design(plant, HinfSpec(name="x", method="hinf", Q=Q, R=R))
+    assert e.value.key == key
+
+
 PROBLEM = """
 [plant]
 M1 = 50.0

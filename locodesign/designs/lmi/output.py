@@ -70,9 +70,10 @@ from ...model.sensors import Coordinates, RelativePlant
 from .blocks import (NON_STRICT, lyapunov_region_blocks, output_feedback_terms, output_h2_blocks, output_hinf_blocks,
                      stacked_block)
 from .certificate import h2_squared, hinf_norm
-from .solve import EPS, HINF_RELAX, LMI_TOL, blocks_hold
+from .solve import HINF_RELAX, LMI_TOL, blocks_hold
 
 OUTPUT_TOL = 1e-8      # Clarabel's gap and feasibility tolerance for the output-feedback LMIs
+OUTPUT_EPS = 1e-6      # strictness margin of the "< 0" blocks of the scaled problem (O(1) entries): 100 x OUTPUT_TOL
 NORM_RTOL = 1e-6       # the numpy closed-loop norm may exceed the LMI bound by this (relative)
 RIGID_TOL = 1e-8       # the plant's loop poles against the z loop's and the rigid-body 0 (relative)
 
@@ -102,8 +103,6 @@ class GeneralizedPlant:
     @classmethod
     def from_plant(cls, plant, Qx: np.ndarray, R: np.ndarray) -> "GeneralizedPlant":
         """The plant with its ``sensors``, weights ``Qx`` (in the sensors' coordinates) and ``R``."""
-        from scipy.linalg import sqrtm
-
         sensors = plant.sensors
         coords = Coordinates.for_sensors(plant, sensors)
         A, B2, C2, E = coords.model(plant, sensors.C(plant))
@@ -112,8 +111,8 @@ class GeneralizedPlant:
             raise ValueError(f"Qx is {Qx.shape[0]}x{Qx.shape[1]}, expected {n}x{n} (the sensors' coordinates)")
         B1 = np.hstack([E * np.sqrt(sensors.process_noise), np.zeros((n, p))])
         D21 = np.hstack([np.zeros((p, units)), np.sqrt(sensors.V)])
-        C1 = np.vstack([np.real(sqrtm(Qx)), np.zeros((m, n))])
-        D12 = np.vstack([np.zeros((n, m)), np.real(sqrtm(R))])
+        C1 = np.vstack([_psd_sqrt(Qx), np.zeros((m, n))])
+        D12 = np.vstack([np.zeros((n, m)), _psd_sqrt(R)])
         return cls(A, B1, B2, C1, D12, C2, D21, coords)
 
     def closed_loop(self, Ak, Bk, Ck) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -148,6 +147,14 @@ class GeneralizedPlant:
             d = np.ones(len(A))
         return replace(self, A=d[:, None] * A / d[None], B1=d[:, None] * B1, B2=d[:, None] * B2, C1=C1 / d[None],
                        D12=D12, C2=C2 / d[None], D21=D21), u_scale, y_scale
+
+
+def _psd_sqrt(W: np.ndarray) -> np.ndarray:
+    """The symmetric square root of a PSD weight; eigenvalues below 1e-12 of the largest are 0
+    (``sqrtm`` of a singular Q is off by sqrt(eps) in its null space)."""
+    lam, V = np.linalg.eigh(0.5 * (W + W.T))
+    lam = np.where(lam > 1e-12 * max(lam.max(), 0.0), lam, 0.0)
+    return (V * np.sqrt(lam)) @ V.T
 
 
 @dataclass(frozen=True)
@@ -230,7 +237,7 @@ def solve_output_lmi(plant: GeneralizedPlant, objective: str, region: Region = R
         cost = lp.linear(lambda **v: v["gamma"])
     lp.add_psd_blocks(lambda **v: {k: -b for k, b in _blocks(scaled, objective, region, v, gamma).items()
                                    if k in names},
-                      {k: 0.0 if k in NON_STRICT else EPS for k in names})
+                      {k: 0.0 if k in NON_STRICT else OUTPUT_EPS for k in names})
     sol = lp.solve(cost, tol)
     status = STATUS.get(str(sol.status), str(sol.status))
     solver = SolverInfo("CLARABEL (direct)", status, int(sol.iterations), float(sol.solve_time),
@@ -267,7 +274,9 @@ def check_output_feedback_spec(plant, spec, where: str = "") -> None:
     ProblemError
         ``robust = true`` (the output-feedback design is nominal); ``disturbance`` other than
         "track" (the disturbance is the [sensors] process noise on every unit); a ``Q`` that
-        weights the train's position when the sensors cannot see it.
+        weights the train's position when the sensors cannot see it, or leaves a mode on the
+        imaginary axis (the position, when a sensor sees it) unweighted; sensors from which
+        an unstable or marginal mode is not detectable (``sensors.measured``).
     """
     prefix = f"{where}." if where else ""
     if spec.robust:
@@ -278,9 +287,35 @@ def check_output_feedback_spec(plant, spec, where: str = "") -> None:
                            "process noise on every unit (and their sensor noise); leave disturbance out",
                            key=f"{prefix}disturbance")
     try:
-        _weights(plant, spec)
+        Qx, R = _weights(plant, spec)
     except ProblemError as e:
         raise ProblemError(e.message, key=f"{prefix}{e.key}") from None
+    gp = GeneralizedPlant.from_plant(plant, Qx, R)
+    s = _unobservable_mode(gp.A, gp.C2, axis_only=False)
+    if s is not None:
+        raise ProblemError(f"the mode at s = {s:.3g} is not detectable from {list(plant.sensors.measured)}: no "
+                           "controller on these sensors can stabilise it (measure a position, x<i>, for the "
+                           "rigid-body mode)", key="sensors.measured")
+    s = _unobservable_mode(gp.A, Qx, axis_only=True)
+    if s is not None:
+        raise ProblemError(f"leaves the mode at s = {s:.3g} unweighted (a zero of the plant on the imaginary axis: "
+                           "no optimal controller exists); with a position sensor, weight the position, e.g. "
+                           "[10, 1, 10, 1]", key=f"{prefix}Q")
+
+
+def _unobservable_mode(A, C, axis_only: bool) -> complex | None:
+    """An eigenvalue s of A with ``[A - sI; C]`` rank deficient (PBH), on the imaginary axis or in the
+    closed right half-plane; None if there is none."""
+    scale = max(1.0, float(np.abs(A).max()))
+    for s in np.linalg.eigvals(A):
+        if (abs(s.real) if axis_only else s.real) > 1e-9 * scale:
+            continue
+        M = np.vstack([A - s * np.eye(len(A)), C])
+        if np.linalg.svd(M, compute_uv=False)[-1] <= 1e-9 * max(scale, float(np.abs(C).max())):
+            if abs(s) <= 1e-9 * scale:   # the rigid-body mode, computed as 1e-16
+                return 0.0
+            return complex(s) if abs(s.imag) > 0 else float(s.real)
+    return None
 
 
 def _weights(plant, spec) -> tuple[np.ndarray, np.ndarray]:
