@@ -434,9 +434,10 @@ class _PerformanceSpec(DesignSpec, RegionKeys, ObserverKeys):
     R: Matrix = 1.0
     """Input weight of the performance output."""
     disturbance: Literal["track", "car", "engine"] = "track"
-    """Where the disturbance forces act: every unit, the cars only, or the engine."""
+    """Where the disturbance forces act: every unit, the cars only, or the engine (state feedback; with
+    [sensors] and no observer the disturbance is the sensors' process and sensor noise)."""
     robust: bool = False
-    """Hold over the whole [uncertainty] box (a guaranteed-cost design)."""
+    """Hold over the whole [uncertainty] box (a guaranteed-cost design; state feedback only)."""
 
     def check(self, plant, problem, where):
         super().check(plant, problem, where)

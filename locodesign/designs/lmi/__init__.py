@@ -1,5 +1,6 @@
 """LMI state-feedback designs with CVXPY + Clarabel: pole regions, H2, H-infinity,
-nominal or robust over the whole [uncertainty] box.
+nominal or robust over the whole [uncertainty] box.  With [sensors] and no observer,
+``h2`` and ``hinf`` are full-order output feedback instead (:mod:`.output`).
 
 Change of variables (DESIGN.md): ``Q = P^-1 > 0``, ``W = K Q``, ``K = W Q^-1``,
 ``u = -K x``, ``M_i = A_i Q - B W``.  For a region (Chilali & Gahinet, IEEE TAC
