@@ -40,10 +40,12 @@ controller divides by, and what tends to singular as ``gamma -> gamma*``).
 :class:`~locodesign.design.LinearController`); the closed loop's Lyapunov matrix
 ``P = Pi2 Pi1^-1``, ``Pi1 = [[X, I], [M', 0]]``, ``Pi2 = [[I, Y], [0, N']]``, is never formed.
 
-**Numerics.**  The force is scaled by ``1/max|B2|`` and every measurement by its
-noise ``V^-1/2`` (so ``D21 = [0, I]``); the controller is scaled back.  The LMIs are
-assembled for Clarabel directly (:class:`.clarabel.AffineLmi`, from the numpy block
-builders the certificate re-evaluates).
+**Numerics.**  The force is scaled by ``1/max|B2|``, every measurement by its noise
+``V^-1/2`` (so ``D21 = [0, I]``) and the state by a diagonal matrix that makes X and Y
+alike (:attr:`GeneralizedPlant.scaled`); the controller is scaled back.  Strict blocks
+are ``<= -OUTPUT_EPS I``.  The LMIs are assembled for Clarabel directly
+(:class:`.clarabel.AffineLmi`, batched, from the numpy block builders the certificate
+re-evaluates).
 
 **Certificate** (numpy, never the solver's status): the blocks re-evaluated with the
 returned unknowns; the closed loop of the generalized plant and the controller
@@ -266,8 +268,14 @@ def reconstruct(plant: GeneralizedPlant, v: dict) -> tuple[np.ndarray, np.ndarra
     return Ak, Bk, Ck
 
 
-def check_output_feedback_spec(plant, spec, where: str = "") -> None:
-    """Refuse what a full-order output-feedback ``h2`` / ``hinf`` cannot do, naming the key.
+def check_output_feedback_spec(plant, spec, where: str = "") -> GeneralizedPlant:
+    """Refuse what a full-order output-feedback ``h2`` / ``hinf`` cannot do, naming the key (prefixed
+    by ``where``); the generalized plant of the spec when it can.
+
+    Returns
+    -------
+    GeneralizedPlant
+        The plant, the sensors' noise and the spec's Q and R, in the coordinates the sensors see.
 
     Raises
     ------
@@ -301,9 +309,10 @@ def check_output_feedback_spec(plant, spec, where: str = "") -> None:
         raise ProblemError(f"leaves the mode at s = {s:.3g} unweighted (a zero of the plant on the imaginary axis: "
                            "no optimal controller exists); with a position sensor, weight the position, e.g. "
                            "[10, 1, 10, 1]", key=f"{prefix}Q")
+    return gp
 
 
-def _unobservable_mode(A, C, axis_only: bool) -> complex | None:
+def _unobservable_mode(A, C, axis_only: bool) -> complex | float | None:
     """An eigenvalue s of A with ``[A - sI; C]`` rank deficient (PBH), on the imaginary axis or in the
     closed right half-plane; None if there is none."""
     scale = max(1.0, float(np.abs(A).max()))
@@ -349,10 +358,8 @@ def output_feedback(plant, spec, objective: str) -> Design:
     ProblemError
         See :func:`check_output_feedback_spec`.
     """
-    check_output_feedback_spec(plant, spec)
-    Qx, R = _weights(plant, spec)
+    gp = check_output_feedback_spec(plant, spec)
     region = Region.from_spec(spec)
-    gp = GeneralizedPlant.from_plant(plant, Qx, R)
     result = solve_output_lmi(gp, objective, region)
     solves = [result]
     infimum = result.cost
