@@ -2,7 +2,10 @@
 
 ``hinf_output_s``: the full-order H-infinity output-feedback design (two LMI solves: the
 infimum, then gamma = 1.005 x infimum with the coupling margin; the numpy certificate
-included) measuring v1 and coupler_force1, median of repeated runs in one process.
+included) measuring v1 and coupler_force1, median of repeated runs in one process;
+``hinf_state_s`` the state-feedback H-infinity design of the same plant, its baseline.
+``kalman_s``: LQR plus a steady-state Kalman filter from the same sensors (LQG, with the
+separation certificate), against ``lqr_s``, the same LQR measuring the full state.
 Each measurement is a small function returning seconds; ``main`` collects them in one dict.
 
 Run:  python bench/output_feedback.py
@@ -17,7 +20,7 @@ from dataclasses import replace
 
 import locodesign as ld
 from locodesign.model.sensors import Sensors
-from locodesign.problem import HinfSpec
+from locodesign.problem import HinfSpec, LqrSpec
 
 # Q on the deflection and the velocities (the sensors cannot see the position), R on the force.
 Q_RELATIVE = [[10.0, 0.0, -10.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-10.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
@@ -58,11 +61,40 @@ def hinf_output_parts(repeat: int = 21) -> dict:
             "hinf_output_assembly_s": statistics.median(s.build_time for s in solver)}
 
 
+def _timed_design(plant, spec, repeat: int) -> float:
+    design = ld.run_design(plant, spec)
+    if not design.ok:
+        raise RuntimeError(f"the benchmarked design {spec.name} is {design.status}: {design.message}")
+    return median_time(lambda: ld.run_design(plant, spec), repeat)
+
+
+def hinf_state_s(repeat: int = 21) -> float:
+    """The state-feedback H-infinity design of the paper plant (the full state measured), s."""
+    return _timed_design(ld.Plant.paper(), HinfSpec(name="hinf", method="hinf", Q=Q_RELATIVE, R=0.01), repeat)
+
+
+def kalman_s(repeat: int = 51) -> float:
+    """LQR on deflection and velocities plus a Kalman filter from v1 and coupler_force1 (LQG), s."""
+    plant = replace(ld.Plant.paper(), sensors=Sensors(("v1", "coupler_force1"), (1e-4, 0.5), 1.0))
+    return _timed_design(plant, LqrSpec(name="lqg", method="lqr", Q=Q_RELATIVE, R=0.01, observer="kalman"), repeat)
+
+
+def lqr_s(repeat: int = 51) -> float:
+    """The same LQR measuring the full state (the baseline of :func:`kalman_s`), s."""
+    return _timed_design(ld.Plant.paper(), LqrSpec(name="lqr", method="lqr", Q=Q_RELATIVE, R=0.01), repeat)
+
+
 def main() -> None:
-    results = {"hinf_output_s": hinf_output_s(), **hinf_output_parts()}
+    results = {"hinf_output_s": hinf_output_s(), **hinf_output_parts(), "hinf_state_s": hinf_state_s(),
+               "kalman_s": kalman_s(), "lqr_s": lqr_s()}
+    results["hinf_output_over_state"] = results["hinf_output_s"] / results["hinf_state_s"]
+    results["kalman_over_lqr"] = results["kalman_s"] / results["lqr_s"]
     print(f"H-infinity output feedback, paper plant, v1 + coupler_force1: {results['hinf_output_s'] * 1e3:.1f} ms "
           f"(median; two LMI solves: Clarabel {results['hinf_output_clarabel_s'] * 1e3:.1f} ms, assembly "
-          f"{results['hinf_output_assembly_s'] * 1e3:.1f} ms; the rest is the numpy certificate)")
+          f"{results['hinf_output_assembly_s'] * 1e3:.1f} ms; the rest is the numpy certificate); "
+          f"{results['hinf_output_over_state']:.2f} x the state-feedback H-infinity design")
+    print(f"LQG (LQR + Kalman filter, separation certificate): {results['kalman_s'] * 1e3:.2f} ms, "
+          f"{results['kalman_over_lqr']:.2f} x the full-state LQR ({results['lqr_s'] * 1e3:.2f} ms)")
     print(json.dumps({k: round(v, 5) for k, v in results.items()}))
 
 

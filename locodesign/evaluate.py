@@ -37,6 +37,7 @@ from . import limits
 from .design import Design, readonly
 from .errors import DesignError
 from .notebook import dataframe, html_table, number_text
+from .threads import one_blas_thread
 from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
 from .analysis.metrics import impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
@@ -117,6 +118,7 @@ class Evaluation:
         return dataframe({self.name: [float(v) for v in self.metrics.values()]}, index=list(self.metrics))
 
 
+@one_blas_thread
 def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float = 60.0,
              band: float = 0.02, dt: float | None = None, detail: bool = True, grade: float = 0.0,
              box=None, progress=None) -> Evaluation:

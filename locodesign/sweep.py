@@ -27,6 +27,7 @@ from .errors import ProblemError, clip, numerical_errors
 from .analysis.modal import rigid_tolerance
 from .model.region import REGION_TOL, Region
 from .notebook import dataframe, html_table
+from .threads import one_blas_thread
 
 MODAL_METRICS = ("spectral_abscissa", "min_damping", "in_region")
 RESPONSE_METRICS = ("settling_time_v1", "settling_time_deflection", "peak_deflection", "peak_force")
@@ -248,21 +249,6 @@ def response_metrics_points(plant, K, mus, ks, band=0.02, t_final=60.0):
 
 
 # -- chunks: the unit of work that runs anywhere -------------------------------------------------
-def one_blas_thread(fn):
-    """Run ``fn`` with one BLAS thread: the same arithmetic in this process, in local workers and on a
-    Dask cluster (a BLAS call may sum in another order with another thread count)."""
-    from functools import wraps
-
-    @wraps(fn)
-    def wrapper(*args, **kwargs):
-        from threadpoolctl import threadpool_limits
-
-        with threadpool_limits(limits=1, user_api="blas"):
-            return fn(*args, **kwargs)
-
-    return wrapper
-
-
 _DESIGNS: dict = {}          # (problem token, name) -> design, in this process (a worker keeps its own)
 
 

@@ -32,7 +32,7 @@ LAYERS = [
     {"design", "mpc"},
     {"analysis"},
     {"model"},
-    {"errors", "limits", "notebook"},
+    {"errors", "limits", "notebook", "threads"},
 ]
 RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 

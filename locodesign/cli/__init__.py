@@ -128,8 +128,8 @@ def _console():
     from rich.console import Console
 
     console = Console(highlight=False)
-    if not console.is_terminal:   # piped or captured: do not squeeze tables into 80 columns
-        console = Console(highlight=False, width=160)
+    if not console.is_terminal:   # piped or captured (a log): long lines rather than squeezed tables
+        console = Console(highlight=False, width=240)
     return console
 
 

@@ -14,6 +14,7 @@ from importlib import import_module
 from ..design import Design
 from ..model.plant import Plant
 from ..model.uncertainty import Box
+from ..threads import one_blas_thread
 
 
 def design_function(spec):
@@ -28,6 +29,7 @@ def design_function(spec):
     return getattr(import_module(f"{__name__}.{module}"), function)
 
 
+@one_blas_thread
 def run_design(plant: Plant, spec, box: Box | None = None) -> Design:
     """Run the design ``spec`` (a validated spec from :mod:`locodesign.problem`) on ``plant``.
 

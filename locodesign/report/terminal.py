@@ -54,15 +54,15 @@ def print_comparison(console, result) -> None:
     print_modal_tables(console, result)
     names = [m for m in SHORT if any(m in ev.metrics for ev in result.evaluations)]
     t = Table(title="comparison: response metrics of the run in column 'run' (impulse: a unit force impulse "
-                    "on the engine; 2 % settling)", title_justify="left")
-    t.add_column("design")
+                    "on the engine; v_ref: a speed-task MPC from rest to v_ref; 2 % settling)", title_justify="left")
+    t.add_column("design", no_wrap=True)
     t.add_column("status")
     t.add_column("measures")
-    t.add_column("run")
+    t.add_column("run")   # "impulse", or "v_ref" for a speed-task MPC's run from rest
     for m in names:
         t.add_column(SHORT[m], justify="right")
     for ev in result.evaluations:
         cells = [metric_value(m, ev.metrics.get(m)) if ev.modal is not None else "" for m in names]
         t.add_row(console_text(ev.name), ev.status, console_text(ev.design.measures if ev.design else "-"),
-                  metrics_run(ev), *cells)
+                  "impulse" if metrics_run(ev) == "impulse" else "v_ref", *cells)
     console.print(t)
