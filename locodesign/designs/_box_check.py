@@ -41,22 +41,31 @@ class BoxCheck:
         return {"metric": metric, "value": self.worst, "mu": self.mu, "k": self.k, "points": self.points}
 
 
-def dense_box_check(plant, K: np.ndarray, box, score: Callable[[np.ndarray], np.ndarray],
-                    n_side: int = DENSE_SIDE, n_random: int = DENSE_RANDOM, seed: int = DENSE_SEED) -> BoxCheck:
+def dense_box_check(plant, K: np.ndarray | None, box, score: Callable[[np.ndarray], np.ndarray],
+                    n_side: int = DENSE_SIDE, n_random: int = DENSE_RANDOM, seed: int = DENSE_SEED,
+                    closed_loop: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None) -> BoxCheck:
     """``score(eigenvalues) -> (points,)`` (larger is worse) of ``A(mu, k) - B K`` over the box.
 
     Parameters
     ----------
     plant : Plant
-    K : ndarray
-        The gain, ``u = -K x``.
+    K : ndarray or None
+        The gain, ``u = -K x`` (None with ``closed_loop``).
     box : Box
     score : callable
         From the eigenvalues, shape (points, n), one number per point: e.g. the spectral
         abscissa, or the worst region margin (:meth:`locodesign.model.region.Region.margin`).
+    closed_loop : callable, optional
+        ``(mu, k) -> (points, n, n)`` closed-loop state matrices, for a loop that one fixed
+        ``A - B K`` does not describe (a static gain on a coupler-force sensor, whose row
+        ``C_y(k)`` moves with k); replaces ``A(mu, k) - B K``.
     """
     pts = np.vstack([box.vertices(), box.dense_points(n_side, n_random, seed)])
-    eig = np.linalg.eigvals(plant.A_at(pts[:, 0], pts[:, 1]) - (plant.B @ K)[None])
+    if closed_loop is None:
+        A_cl = plant.A_at(pts[:, 0], pts[:, 1]) - (plant.B @ K)[None]
+    else:
+        A_cl = closed_loop(pts[:, 0], pts[:, 1])
+    eig = np.linalg.eigvals(A_cl)
     values = np.asarray(score(eig), dtype=float)
     i = int(np.argmax(values))
     return BoxCheck(float(values[i]), float(pts[i, 0]), float(pts[i, 1]), len(pts), n_side, n_random, seed)
