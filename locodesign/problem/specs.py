@@ -379,6 +379,44 @@ class RobustPlaceSpec(DesignSpec, RegionKeys, ObserverKeys):
         self.check_observer(plant, problem, where)
 
 
+@register
+class StructuredSpec(DesignSpec):
+    """``structured``: a controller of fixed structure on the measured outputs (order 0: ``u = -K y``),
+    tuned for the worst damping or decay rate over the nominal plant or the box."""
+
+    method: Literal["structured"]
+    """The method."""
+    measured: list[Annotated[str, Field(min_length=1)]] | None = Field(None, min_length=1)
+    """The outputs the controller measures: v<i>, x<i>, deflection<j>, coupler_force<j> (default: [sensors] measured)."""
+    order: Annotated[int, Field(ge=0, le=8)] = 0
+    """Number of controller states: 0 is the static gain u = -K y (the only order implemented yet)."""
+    objective: Literal["max-damping", "decay", "h2"] = "max-damping"
+    """Maximise the worst least damping of the non-rigid modes, or minimise the worst spectral abscissa
+    ("h2", the worst H2 norm from the process noise, is not implemented yet)."""
+    alpha: NonNegative | None = None
+    """max-damping only: also every non-rigid pole has Re s <= -alpha, 1/s (damping alone is scale-free
+    and accepts a mode slowed to a standstill, e.g. a coupler spring cancelled by coupler-force feedback)."""
+    robust: bool = False
+    """Hold over the whole [uncertainty] box (its vertices, centre, interior grid and the worst points
+    a dense check of the box finds), not only the nominal plant."""
+    max_gain: Positive
+    """Bound on ||K||_2, the gain on the measured outputs (in their units: N per m/s, N per N, ...)."""
+    starts: Annotated[int, Field(ge=1, le=64)] = 4
+    """IPOPT starts from seeded random gains (besides the best gain of a coarse scan, with 1 or 2 outputs)."""
+    seed: Seed = 0
+    """Seed of the random starting gains."""
+    design_function: ClassVar = "structured:structured"
+
+    def check(self, plant, problem, where):
+        from ..designs.structured import check_spec
+
+        super().check(plant, problem, where)
+        try:
+            check_spec(plant, self, problem.uncertainty is not None)
+        except ProblemError as e:
+            raise ProblemError(e.message, key=f"{where}.{e.key}") from None
+
+
 def _check_weights(spec, plant: Plant, where: str, with_Q: bool = True) -> None:
     if with_Q and spec.Q is not None:
         weight_matrix(spec.Q, plant.n_states, f"{where}.Q", positive=False)
