@@ -3,6 +3,9 @@
 ``hinf_output_s``: the full-order H-infinity output-feedback design (two LMI solves: the
 infimum, then gamma = 1.005 x infimum with the coupling margin; the numpy certificate
 included) measuring v1 and coupler_force1, median of repeated runs in one process.
+``structured_robust_s``: the robust static design ``u = -K_y y`` (``structured``) on v1 and
+coupler_force1 over the box mu in [0.001, 0.01], k in [2.5, 10]: 13 scenarios, the
+cutting-plane rounds and the dense box check of 3685 points included.
 Each measurement is a small function returning seconds; ``main`` collects them in one dict.
 
 Run:  python bench/output_feedback.py
@@ -18,6 +21,7 @@ from dataclasses import replace
 import locodesign as ld
 from locodesign.model.sensors import Sensors
 from locodesign.problem import HinfSpec
+from locodesign.problem.specs import StructuredSpec
 
 # Q on the deflection and the velocities (the sensors cannot see the position), R on the force.
 Q_RELATIVE = [[10.0, 0.0, -10.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-10.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
@@ -58,11 +62,40 @@ def hinf_output_parts(repeat: int = 21) -> dict:
             "hinf_output_assembly_s": statistics.median(s.build_time for s in solver)}
 
 
+def _structured_robust():
+    spec = StructuredSpec(name="structured-robust", method="structured", measured=["v1", "coupler_force1"],
+                          robust=True, max_gain=200.0)
+    box = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
+    return lambda: ld.run_design(ld.Plant.paper(), spec, box)
+
+
+def structured_robust_s(repeat: int = 5) -> float:
+    """The robust static output-feedback design on v1 and coupler_force1, s."""
+    run = _structured_robust()
+    design = run()
+    if not design.ok:
+        raise RuntimeError(f"the benchmarked design is {design.status}: {design.message}")
+    return median_time(run, repeat)
+
+
+def structured_robust_parts(repeat: int = 5) -> dict:
+    """Of that design: the median seconds in IPOPT's setup (both NLPs, built once) and its solves."""
+    run = _structured_robust()
+    run()
+    solver = [run().solver for _ in range(repeat)]
+    return {"structured_robust_build_s": statistics.median(s.build_time for s in solver),
+            "structured_robust_ipopt_s": statistics.median(s.solve_time for s in solver)}
+
+
 def main() -> None:
-    results = {"hinf_output_s": hinf_output_s(), **hinf_output_parts()}
+    results = {"hinf_output_s": hinf_output_s(), **hinf_output_parts(),
+               "structured_robust_s": structured_robust_s(), **structured_robust_parts()}
     print(f"H-infinity output feedback, paper plant, v1 + coupler_force1: {results['hinf_output_s'] * 1e3:.1f} ms "
           f"(median; two LMI solves: Clarabel {results['hinf_output_clarabel_s'] * 1e3:.1f} ms, assembly "
           f"{results['hinf_output_assembly_s'] * 1e3:.1f} ms; the rest is the numpy certificate)")
+    print(f"structured, robust, v1 + coupler_force1: {results['structured_robust_s'] * 1e3:.1f} ms (median; IPOPT "
+          f"setup {results['structured_robust_build_s'] * 1e3:.1f} ms, solves "
+          f"{results['structured_robust_ipopt_s'] * 1e3:.1f} ms; the rest is the numpy scans and the dense check)")
     print(json.dumps({k: round(v, 5) for k, v in results.items()}))
 
 

@@ -374,7 +374,7 @@ class _Tuner:
         self.maps = [self._poly_map(pt) for pt in self.scenarios]
         self.slots = len(self.scenarios) + (MAX_ROUNDS if spec.robust else 0)
         self.problems: dict[str, _Problem] = {}
-        self.iterations, self.statuses, self.solve_time = 0, [], 0.0
+        self.iterations, self.statuses, self.solve_time, self.build_time = 0, [], 0.0, 0.0
 
     def _poly_map(self, point):
         """``(c0, G)`` of a scenario, the rigid root divided out, in scaled frequency and gain units."""
@@ -402,8 +402,10 @@ class _Tuner:
 
     def _problem(self, objective: str) -> _Problem:
         if objective not in self.problems:
+            start = time.perf_counter()
             self.problems[objective] = _Problem(objective, self.degree, len(self.gain_scale), self.slots,
                                                 self.gain_scale, self.spec.max_gain, self.alpha / self.omega)
+            self.build_time += time.perf_counter() - start
         return self.problems[objective]
 
     def local(self, objective: str, kappa):
@@ -516,7 +518,7 @@ def structured(plant: Plant, spec, box=None) -> Design:
     measured = check_spec(plant, spec, box is not None)
     start = time.perf_counter()
     tuner = _Tuner(plant, spec, _Loop.of(plant, measured), _box_scenarios(box) if spec.robust else [None])
-    build = time.perf_counter() - start
+    tuner.build_time += time.perf_counter() - start
     best = None                                  # (kappa, claimed, its worst by eigenvalues)
     for kappa0 in tuner.starts():
         found = tuner.run(kappa0)
@@ -527,7 +529,7 @@ def structured(plant: Plant, spec, box=None) -> Design:
 
     def info():
         return SolverInfo(name="CasADi + IPOPT", status=", ".join(sorted(set(tuner.statuses))) or "no start",
-                          iterations=tuner.iterations, solve_time=tuner.solve_time, build_time=build)
+                          iterations=tuner.iterations, solve_time=tuner.solve_time, build_time=tuner.build_time)
 
     if best is None:
         floor = f" with every non-rigid pole left of -{spec.alpha:g}" if spec.alpha else ""
