@@ -120,6 +120,19 @@ def test_v1_and_coupler_force_beats_every_v1_gain_without_being_slower(v1_scan):
     assert np.linalg.norm(d.details["gain"]) <= 200.0 * (1 + 1e-6)
 
 
+def test_max_damping_keeps_a_quarter_of_the_best_decay_rate_by_default():
+    """Without alpha the floor comes from the decay design (docs/designs.md): on v1 + coupler_force1
+    it keeps the optimiser off K_y = (0, -3), where the coupler spring is cancelled at every k."""
+    measured = ["v1", "coupler_force1"]
+    fastest = ld.run_design(ld.Plant.paper(), spec(measured=measured, robust=True, objective="decay"), BOX)
+    d = ld.run_design(ld.Plant.paper(), spec(measured=measured, robust=True), BOX)
+    floor = -st.AUTO_FLOOR * fastest.details["worst_case"]["value"]
+    assert d.status == "ok" and d.certificate.passed
+    assert d.details["alpha"] == pytest.approx(floor, abs=st.AUTO_FLOOR * st.ROBUST_TOL)
+    assert worst_over_grid(d.plant, measured, d.details["gain"])[1] <= -floor + 1e-6
+    assert np.linalg.norm(np.array(d.details["gain"]) - [0.0, -3.0]) > 1.0
+
+
 def test_decay_nominal_matches_a_gain_scan():
     plant = ld.Plant.paper()
     d = ld.run_design(plant, spec(measured=["v1"], objective="decay"))

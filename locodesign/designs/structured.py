@@ -29,8 +29,12 @@ odd), whose coefficients are NLP variables tied to p's by d polynomial equalitie
   (complex roots: their damping is ``b / (2 sqrt c)``; real roots: ``b >= 2 sqrt c`` already),
   imposed as ``b^2 - 4 zeta^2 c >= 0``; a linear factor's root is real (``objective =
   "max-damping"``: maximise zeta).  The roots are also kept left of ``-alpha`` (``b - 2
-  alpha >= 0``, ``alpha^2 - alpha b + c >= ROOT_FLOOR^2``, ``e - alpha >= ROOT_FLOOR``; alpha
-  = 0 by default): damping alone is scale-free, a root at the origin would pass it.
+  alpha >= 0``, ``alpha^2 - alpha b + c >= ROOT_FLOOR^2``, ``e - alpha >= ROOT_FLOOR``):
+  damping alone is scale-free, so without a floor the worst damping can be pushed towards 1
+  by slowing a mode to a standstill (on the paper plant ``K_y = (0, -3)`` on v1 and
+  coupler_force1 cancels the coupler spring at every k).  Without ``alpha`` the floor is
+  ``AUTO_FLOOR`` times the best worst-case decay rate, from a decay design run first;
+  ``alpha = 0`` asks for none.
 
 Equivalently, one polynomial per scenario: the sector is the left half-plane turned by
 ``+phi`` and by ``-phi``, ``phi = asin(zeta)``, so the damping test is the Hurwitz test
@@ -39,7 +43,8 @@ and the decay test that of ``p(s - a)``.  That was the first formulation, with t
 array's first column as the constraints; at degree 10 (a 3-unit train) IPOPT failed in
 more than half of its solves (the recursion's divisions, and a barrier that rewards its
 huge entries), where the factor form converges; see docs/designs.md.  Frequencies are
-scaled by the open loop's largest ``|s|`` (``omega``) so that the coefficients are of one size.
+scaled (``omega``: the faster of the open loop's and the unit-gain loop's largest ``|s|``) so
+that the coefficients are of one size.
 
 **The optimisation** (CasADi + IPOPT): maximise the margin variable (zeta, or a) over
 K_y and the factors, subject to every scenario's test and ``||K_y||_2 <= max_gain``.
@@ -51,7 +56,10 @@ dense worst is within ``ROUND_TOL`` of the optimised worst (at most ``MAX_ROUNDS
 rounds).  The NLP is built once with ``MAX_ROUNDS`` spare scenario slots (scenarios are
 parameters; an unused slot's factors are fixed and its constraints free).  Starts: the
 best gain of a coarse numpy scan when K_y has 1 or 2 entries, and ``starts`` seeded random
-gains; a start that leaves a pole right of ``-alpha`` gets a decay solve first.
+gains; a start that leaves a pole right of ``-alpha`` gets a decay solve first.  Each
+local solution is solved again with its factors read afresh from its roots (up to
+``MAX_RESTARTS`` times): the factors fix which roots share a quadratic, and IPOPT can stop
+where two real roots of different factors meet.
 
 **The certificate**: numpy eigenvalues confirm the optimised worst case -- nominal: the
 exact closed-loop eigenvalues, to ``NOMINAL_TOL``; robust: the dense box check (vertices,
@@ -79,14 +87,17 @@ MAX_ROUNDS = 4           # cutting-plane rounds at most (each adds the dense che
 ROBUST_TOL = 1e-3        # certificate, robust: dense box check against the optimised worst case
 NOMINAL_TOL = 1e-6       # certificate, nominal: exact eigenvalues against the optimised worst case
 GAIN_TOL = 1e-6          # relative: ||K_y|| may exceed max_gain by this (IPOPT's constraint tolerance)
-MAX_DAMPING = 0.999      # the damping margin is kept below this (damping 1 puts two real roots on each other)
+MAX_DAMPING = 1.0        # the damping margin's bound: beyond 1 the factor test would still pass far-apart real roots
 ROOT_FLOOR = 1e-4        # max-damping: roots kept this far (in units of omega) from s = -alpha, which passes any damping test
 MAX_RESTARTS = 3         # IPOPT restarts from a local solution with its factors read afresh
 RESTART_GAIN = 1e-6      # ... while each gains at least this in the claimed worst case
+AUTO_FLOOR = 0.25        # max-damping without alpha: the decay floor is this part of the best worst-case decay rate
 SCAN_SIDE = {1: 201, 2: 41}   # coarse numpy scan of K_y: points per axis, for 1 or 2 measured outputs
 SCAN_REACH = 30.0        # the scan and the random starts: scaled gains up to this (B K_y C_y 30 times A's size)
+# constr_viol_tol: IPOPT's default 1e-4 would let ||K_y|| and the factor identities drift, and an optimum
+# at a double root (usual for decay) moves with the square root of that drift.
 IPOPT_OPTIONS = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.max_iter": 500,
-                 "ipopt.tol": 1e-10}
+                 "ipopt.tol": 1e-10, "ipopt.constr_viol_tol": 1e-12}
 OBJECTIVES = {"max-damping": "min_damping", "decay": "spectral_abscissa"}
 
 
@@ -365,11 +376,14 @@ class _Tuner:
         self.plant, self.spec, self.loop = plant, spec, loop
         self.B = np.asarray(plant.B)
         self.degree = plant.n_states - loop.rigid
-        # Frequencies in units of the open loop's fastest mode; gains in units that move A by O(1).
-        self.omega = float(np.abs(np.linalg.eigvals(plant.A)).max()) or 1.0
-        self.row_scale = self.omega ** -np.arange(self.degree + 1.0)
+        # Gains in units that move A by O(1); frequencies in units of the fastest mode of the open loop
+        # or of the loop with a unit gain, whichever is faster (the optimum is near neither, but of their size).
         self.gain_scale = 1.0 / (np.abs(self.B).max() * np.maximum(np.abs(loop.C_nominal).max(axis=1), 1e-300))
+        unit = plant.A - self.B @ self.K_y(np.ones(len(self.gain_scale))) @ loop.C_nominal
+        self.omega = float(max(np.abs(np.linalg.eigvals(plant.A)).max(), np.abs(np.linalg.eigvals(unit)).max())) or 1.0
+        self.row_scale = self.omega ** -np.arange(self.degree + 1.0)
         self.alpha = spec.alpha or 0.0
+        self.fastest = None        # the best decay gain, when max-damping takes its floor from it
         self.scenarios = list(scenarios)
         self.maps = [self._poly_map(pt) for pt in self.scenarios]
         self.slots = len(self.scenarios) + (MAX_ROUNDS if spec.robust else 0)
@@ -438,16 +452,31 @@ class _Tuner:
         ok = stats["success"] and np.all(np.isfinite(x)) and self.norm(x) <= self.spec.max_gain * (1 + GAIN_TOL)
         return (x, t if objective == "max-damping" else t * self.omega) if ok else None
 
-    def run(self, kappa0):
-        """A local solve of the objective from kappa0; for max-damping a decay solve first when kappa0
-        leaves a pole right of -alpha (the damping test needs that start)."""
+    def run(self, objective: str, kappa0):
+        """A local solve from kappa0.  For max-damping, a start that leaves a pole right of -alpha
+        (the damping test needs one that does not) gets a decay solve first, or is skipped when the
+        best decay gain is a start already (it is where such decay solves end)."""
         kappa = np.asarray(kappa0, dtype=float)
-        if self.spec.objective == "max-damping" and self.worst(kappa, "decay") <= self.alpha:
+        if objective == "max-damping" and self.worst(kappa, "decay") <= self.alpha:
+            if self.fastest is not None:
+                return None
             found = self.local("decay", kappa)
             if found is None or self.worst(found[0], "decay") <= self.alpha:
                 return None
             kappa = found[0]
-        return self.local(self.spec.objective, kappa)
+        return self.local(objective, kappa)
+
+    def best(self, objective: str, extra=()):
+        """The best local optimum over every start (and the ``extra`` starting kappas), by its worst
+        score from eigenvalues: ``(kappa, claimed, worst)``, or None."""
+        best = None
+        for kappa0 in list(self.starts(objective)) + list(extra):
+            found = self.run(objective, kappa0)
+            if found is not None:
+                value = self.worst(found[0], objective)
+                if best is None or value > best[2]:
+                    best = (*found, value)
+        return best
 
     def check(self, kappa, box, objective: str):
         """The dense box check of the loop ``A(mu, k) - B K_y C_y(k)``: its ``worst`` is minus the
@@ -461,12 +490,12 @@ class _Tuner:
         than ``ROUND_TOL``: the objective's worst, and (max-damping with alpha) the decay floor's."""
         checked = self.check(kappa, box, self.spec.objective)
         points = [(checked.mu, checked.k)] if optimised + checked.worst > ROUND_TOL else []
-        floor = self.check(kappa, box, "decay") if self.alpha and self.spec.objective == "max-damping" else None
+        floor = self.check(kappa, box, "decay") if self.alpha > 0 and self.spec.objective == "max-damping" else None
         if floor is not None and floor.worst + self.alpha > ROUND_TOL:
             points.append((floor.mu, floor.k))
         return checked, floor, points
 
-    def starts(self):
+    def starts(self, objective: str):
         """Starting kappa: the best of a coarse numpy scan (1 or 2 measured outputs), then ``starts``
         seeded random gains inside ``||K_y|| <= max_gain``."""
         p, spec = len(self.gain_scale), self.spec
@@ -478,8 +507,8 @@ class _Tuner:
             A_j, C_j = self.loop.matrices(self.scenarios)
             K = (grid * self.gain_scale)[:, None, None, :]                    # (gains, 1, 1, p)
             eig = np.linalg.eigvals(A_j[None] - self.B[None, None] @ K @ C_j[None])
-            score = self.loop.score(spec.objective, eig).min(axis=1)
-            if spec.objective == "max-damping":   # meeting the decay floor ranks first
+            score = self.loop.score(objective, eig).min(axis=1)
+            if objective == "max-damping":   # meeting the decay floor ranks first
                 decay = self.loop.score("decay", eig).min(axis=1)
                 score = np.where(decay > self.alpha, score, decay - self.alpha - 10.0)
             yield grid[int(np.argmax(score))]
@@ -519,20 +548,19 @@ def structured(plant: Plant, spec, box=None) -> Design:
     start = time.perf_counter()
     tuner = _Tuner(plant, spec, _Loop.of(plant, measured), _box_scenarios(box) if spec.robust else [None])
     tuner.build_time += time.perf_counter() - start
-    best = None                                  # (kappa, claimed, its worst by eigenvalues)
-    for kappa0 in tuner.starts():
-        found = tuner.run(kappa0)
-        if found is not None:
-            value = tuner.worst(found[0], spec.objective)
-            if best is None or value > best[2]:
-                best = (*found, value)
+    if spec.objective == "max-damping" and spec.alpha is None:
+        # The default decay floor: a fraction of the best worst-case decay rate the gain bound allows.
+        fastest = tuner.best("decay")
+        if fastest is not None and fastest[2] > 0:
+            tuner.alpha, tuner.fastest = AUTO_FLOOR * fastest[2], fastest[0]
+    best = tuner.best(spec.objective, [] if tuner.fastest is None else [tuner.fastest])
 
     def info():
         return SolverInfo(name="CasADi + IPOPT", status=", ".join(sorted(set(tuner.statuses))) or "no start",
                           iterations=tuner.iterations, solve_time=tuner.solve_time, build_time=tuner.build_time)
 
     if best is None:
-        floor = f" with every non-rigid pole left of -{spec.alpha:g}" if spec.alpha else ""
+        floor = f" with every non-rigid pole left of -{tuner.alpha:.4g}" if tuner.alpha else ""
         return Design(name=spec.name, method=spec.method, plant=plant, status="infeasible", solver=info(),
                       message=f"no gain with ||K_y|| <= {spec.max_gain:g} makes every scenario stable{floor} "
                               f"(IPOPT from {spec.starts + (len(measured) in SCAN_SIDE)} starts: {info().status})",
@@ -580,10 +608,11 @@ def _design(plant, spec, tuner: _Tuner, kappa, optimised: float, checked, floor,
         notes = (f"numpy eigenvalues of A - B K_y C_y (nominal): the {words} within {NOMINAL_TOL:g} of the "
                  f"optimised one; ||K_y|| against max_gain (relative {GAIN_TOL:g})")
     floor_excess = 0.0
-    if spec.alpha:
+    if tuner.alpha > 0 and spec.objective == "max-damping":
         worst_abscissa = floor.worst if spec.robust else nominal["spectral_abscissa"]
-        floor_excess = worst_abscissa + spec.alpha
+        floor_excess = worst_abscissa + tuner.alpha
         checks["alpha_excess"] = floor_excess
+        notes += f"; every non-rigid pole left of -alpha = -{tuner.alpha:.4g}"
     passed = gap <= tol and gain_norm <= spec.max_gain * (1 + GAIN_TOL) and floor_excess <= tol
     cert = Certificate(kind="eigenvalues", passed=bool(passed), checks=checks, tolerance=tol, notes=notes)
     details = {"gain": K_y[0].tolist(), "measured": list(loop.measured), "objective": spec.objective,
@@ -591,7 +620,8 @@ def _design(plant, spec, tuner: _Tuner, kappa, optimised: float, checked, floor,
                "max_gain": spec.max_gain, f"optimised_worst_{metric}": sign * optimised,
                "nominal_spectral_abscissa": nominal["spectral_abscissa"], "starts": spec.starts}
     if spec.objective == "max-damping":
-        details["damping"] = nominal["min_damping"]
+        details.update(damping=nominal["min_damping"], alpha=tuner.alpha,
+                       alpha_from="alpha" if spec.alpha is not None else f"{AUTO_FLOOR:g} x the best decay rate")
     if checked is not None:
         details["worst_case"] = dict(checked.as_dict(metric), value=sign * -checked.worst)
     controller = LinearController(A=np.zeros((0, 0)), B=np.zeros((0, len(loop.measured))),

@@ -395,7 +395,8 @@ class StructuredSpec(DesignSpec):
     ("h2", the worst H2 norm from the process noise, is not implemented yet)."""
     alpha: NonNegative | None = None
     """max-damping only: also every non-rigid pole has Re s <= -alpha, 1/s (damping alone is scale-free
-    and accepts a mode slowed to a standstill, e.g. a coupler spring cancelled by coupler-force feedback)."""
+    and would accept a mode slowed to a standstill, e.g. a coupler spring cancelled by coupler-force
+    feedback); default: a quarter of the best worst-case decay rate (a decay design runs first); 0: none."""
     robust: bool = False
     """Hold over the whole [uncertainty] box (its vertices, centre, interior grid and the worst points
     a dense check of the box finds), not only the nominal plant."""
