@@ -20,14 +20,15 @@ def _controller():
     if _CONTROLLER is None:
         # The controller sees the BLAS libraries loaded when it is made: load every one first
         # (numpy's, scipy's and slycot's OpenBLAS are three copies).
-        import numpy.linalg  # noqa: F401
-        import scipy.linalg  # noqa: F401
+        from importlib import import_module
+
         from threadpoolctl import ThreadpoolController
 
-        try:
-            import slycot  # noqa: F401
-        except ImportError:
-            pass
+        for module in ("numpy.linalg", "scipy.linalg", "slycot"):
+            try:
+                import_module(module)
+            except ImportError:   # slycot is python-control's optional accelerator
+                pass
         _CONTROLLER = ThreadpoolController()
     return _CONTROLLER
 

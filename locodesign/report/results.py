@@ -114,7 +114,8 @@ def timings_dict(evaluations) -> dict:
 # The details every method reports in the same words (docs/metrics.md, "Details").
 DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative_pole_error", "eigenvector_condition",
                "worst_case", "gain_bound", "h2_cost", "h2_bound", "hinf_bound", "hinf_norm", "region",
-               "unconstrained_gain_check", "scenarios", "infeasibility", "F_min", "F_max", "offset_free")
+               "unconstrained_gain_check", "scenarios", "infeasibility", "F_min", "F_max", "offset_free",
+               "measured", "objective", "rounds", "gain_norm", "alpha")
 
 
 def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
