@@ -51,6 +51,29 @@ class SweepResult:
     status: dict = field(default_factory=dict)
     failures: dict = field(default_factory=dict)
     points: int = 0
+    trains: dict | None = None          # sampled trains: {"masses": (n, N), "mu": (n,), "k": (n,)}
+    train_metrics: dict = field(default_factory=dict)
+
+    def train_report(self, name: str, confidence: float = 0.95) -> dict | None:
+        """Of the sampled trains, how many ``name`` meets (:func:`train_met`), the fraction with its
+        one-sided Clopper-Pearson lower bound at ``confidence``, and the worst train (the largest
+        spectral abscissa); None without sampled trains."""
+        from .model.uncertainty import clopper_pearson_lower
+
+        metrics = self.train_metrics.get(name)
+        if self.trains is None or metrics is None:
+            return None
+        met = np.asarray(metrics["met"], dtype=float)
+        n, hits = len(met), int(np.nansum(met))
+        sa = np.asarray(metrics["spectral_abscissa"], dtype=float)
+        worst = None
+        if np.isfinite(sa).any() or np.isinf(sa).any():
+            i = int(np.argmax(np.where(np.isnan(sa), -np.inf, sa)))
+            worst = {"index": i, "spectral_abscissa": float(sa[i]), "met": bool(met[i] == 1),
+                     "mu": float(self.trains["mu"][i]), "k": float(self.trains["k"][i]),
+                     "masses": [float(m) for m in self.trains["masses"][i]]}
+        return {"trains": n, "met": hits, "fraction": hits / n if n else float("nan"),
+                f"lower_bound_{round(confidence * 100)}": clopper_pearson_lower(hits, n, confidence), "worst": worst}
 
     def task_missed(self, name: str) -> int:
         """Points (grid and sample) where a speed task was missed although the limits allow it."""
@@ -278,8 +301,9 @@ def _design_in_process(problem, name: str, token: str):
 
 
 @one_blas_thread
-def evaluate_chunk(problem, name: str, token: str, mus, ks, responses: bool = True) -> dict:
-    """Metrics of design ``name`` of ``problem`` at the points (mus[i], ks[i]).
+def evaluate_chunk(problem, name: str, token: str, mus, ks, responses: bool = True, masses=None) -> dict:
+    """Metrics of design ``name`` of ``problem`` at the points (mus[i], ks[i]); with ``masses``
+    (one row per point) on those sampled trains (:func:`_trains_chunk`).
 
     Returns ``{"metrics": {metric: array}, "failures": [(i, reason), ...]}``: a point
     whose evaluation fails is NaN in every metric and listed with its reason.
@@ -288,8 +312,11 @@ def evaluate_chunk(problem, name: str, token: str, mus, ks, responses: bool = Tr
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
     region = _region_of(spec)
     if design.status != "ok":
-        return {"metrics": {m: np.full(len(mus), np.nan) for m in MODAL_METRICS + RESPONSE_METRICS},
+        names = MODAL_METRICS + (("met",) if masses is not None else RESPONSE_METRICS)
+        return {"metrics": {m: np.full(len(mus), np.nan) for m in names},
                 "failures": [(i, f"design {design.status}: {design.message}") for i in range(len(mus))]}
+    if masses is not None:
+        return _trains_chunk(problem, design, mus, ks, np.asarray(masses, dtype=float), region)
     if design.controller is not None:
         return _mpc_chunk(problem, design, mus, ks, region)
     if needs_closed_loop(design):
@@ -309,15 +336,21 @@ SPEED_METRICS = ("task_met", "task_feasible", "final_speed_error", "time_to_band
 
 
 def _mpc_chunk(problem, design, mus, ks, region):
+    out = modal_metrics_points(problem.plant, design.K, mus, ks, region, dt=design.dt)
+    extra, failures = _mpc_runs(problem, design, [problem.plant.with_parameters(mu=m, k=k) for m, k in zip(mus, ks)])
+    out.update(extra)
+    return {"metrics": out, "failures": failures}
+
+
+def _mpc_runs(problem, design, plants) -> tuple[dict, list]:
+    """The closed-loop metrics of an MPC design on each plant (its evaluation's runs)."""
     from .evaluate import evaluate
 
-    out = modal_metrics_points(problem.plant, design.K, mus, ks, region, dt=design.dt)
-    names = MPC_METRICS + (SPEED_METRICS if design.controller.v_ref is not None else ())
-    extra = {m: np.full(len(mus), np.nan) for m in names}
+    names = MPC_METRICS + (SPEED_METRICS if design.controller.v_ref is not None else ()) + ("deflection_excess",)
+    extra = {m: np.full(len(plants), np.nan) for m in names}
     failures = []
     sim = problem.simulation
-    for i, (m, k) in enumerate(zip(mus, ks)):
-        plant = problem.plant.with_parameters(mu=m, k=k)
+    for i, plant in enumerate(plants):
         try:
             ev = evaluate(design, plant, x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, detail=False,
                           grade=sim.grade)
@@ -328,8 +361,65 @@ def _mpc_chunk(problem, design, mus, ks, region):
             extra[metric][i] = ev.metrics.get(metric, np.nan)
         if ev.task:
             extra["task_feasible"][i] = float(ev.task[0].feasible)
-    out.update(extra)
+    return extra, failures
+
+
+LIMIT_TOL = 1e-6   # N, m: a closed-loop run holds a limit when it exceeds it by no more
+
+
+def train_met(metrics: dict) -> np.ndarray:
+    """Per sampled train, 1 where the design meets what it promises: its poles in its region (or
+    stable without one), and for MPC also every force limit held, the deflection limit held and the
+    speed task met where the limits allow it; 0 where not, NaN where the evaluation failed."""
+    met = np.asarray(metrics["in_region"], dtype=float) == 1.0
+    for key, ok in (("max_force_violation", lambda v: v <= LIMIT_TOL), ("deflection_excess", lambda v: v <= LIMIT_TOL),
+                    ("task_met", None)):
+        if key not in metrics:
+            continue
+        v = np.asarray(metrics[key], dtype=float)
+        if key == "task_met":
+            feasible = np.asarray(metrics.get("task_feasible", np.ones_like(v)), dtype=float)
+            met &= (v == 1.0) | (feasible == 0.0) | np.isnan(v)
+        else:
+            met &= ok(np.nan_to_num(v, nan=0.0))
+    out = met.astype(float)
+    out[np.isnan(np.asarray(metrics["spectral_abscissa"], dtype=float))] = np.nan
+    return out
+
+
+def _trains_chunk(problem, design, mus, ks, masses, region) -> dict:
+    """Modal metrics of the closed loop on each sampled train (masses[i], mus[i], ks[i]), and for
+    MPC its closed-loop runs; ``met`` per train (:func:`train_met`)."""
+    plants = [problem.plant.with_parameters(mu=m, k=k, masses=row) for m, k, row in zip(mus, ks, masses)]
+    roots = np.linalg.eigvals(np.array([_closed_loop_matrix(design, p) for p in plants]))
+    if design.dt is not None:   # a sampled-data design: its discrete poles, through s = log(z)/dt
+        roots = np.log(roots.astype(complex)) / design.dt
+    out = dict(zip(MODAL_METRICS, _modal_from_roots(roots, rigid_tolerance(problem.plant.A), region)))
+    failures = []
+    if design.controller is not None:
+        extra, failures = _mpc_runs(problem, design, plants)
+        out.update(extra)
+    out["met"] = train_met(out)
+    for i, _ in failures:
+        out["met"][i] = np.nan
     return {"metrics": out, "failures": failures}
+
+
+def _closed_loop_matrix(design, plant) -> np.ndarray:
+    """The closed loop's state matrix of ``design`` on ``plant``: ``A - B K``, plant and controller
+    for output feedback, the ZOH ``Ad - Bd K`` of a sampled-data (MPC) design's unconstrained gain."""
+    if design.output_feedback is not None:
+        return design.output_feedback.closed_loop(plant)[0]
+    K = np.zeros((plant.n_inputs, plant.n_states)) if design.K is None else design.K
+    if design.dt is None:
+        return plant.A - plant.B @ K
+    from scipy.linalg import expm
+
+    n, m = plant.n_states, plant.n_inputs
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = plant.A, plant.B
+    E = expm(M * design.dt)
+    return E[:n, :n] - E[:n, n:] @ K
 
 
 def _region_of(spec) -> Region | None:
@@ -408,6 +498,7 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         from .model.uncertainty import Box, Interval
 
         samples = Box(Interval(sw.mu.min, sw.mu.max), Interval(sw.k.min, sw.k.max)).sample(sw.samples, sw.seed)
+    trains = _sampled_trains(problem) if sw.trains else None
     token = problem_token(problem)
     M, Kk = np.meshgrid(mus, ks, indexing="ij")
     points = np.column_stack([M.ravel(), Kk.ravel()])
@@ -427,21 +518,35 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
             step = max(1, chunk_points)
             for start in range(0, len(points), step):
                 jobs.append((spec.name, "chunk", (start, min(start + step, len(points)))))
+        if trains is not None:
+            step = len(trains["mu"]) if design.controller is None else max(1, chunk_points)
+            for start in range(0, len(trains["mu"]), step):
+                jobs.append((spec.name, "trains", (start, min(start + step, len(trains["mu"])))))
     results = {s.name: {} for s in specs}
     try:
         futures = []
         for name, kind, span in jobs:
             if kind == "vectorised":
-                futures.append((name, None, runner.local(_vectorised, problem, name, token, mus, ks, samples,
-                                                                 sw.responses)))
+                futures.append((name, kind, None, runner.local(_vectorised, problem, name, token, mus, ks, samples,
+                                                                       sw.responses)))
+            elif kind == "trains":
+                a, b = span
+                futures.append((name, kind, span, runner.submit(evaluate_chunk, problem, name, token,
+                                                                trains["mu"][a:b], trains["k"][a:b], False,
+                                                                trains["masses"][a:b])))
             else:
                 a, b = span
-                futures.append((name, span, runner.submit(evaluate_chunk, problem, name, token, points[a:b, 0],
-                                                          points[a:b, 1], sw.responses)))
-        for done, (name, span, fut) in enumerate(futures, 1):
+                futures.append((name, kind, span, runner.submit(evaluate_chunk, problem, name, token, points[a:b, 0],
+                                                                points[a:b, 1], sw.responses)))
+        for done, (name, kind, span, fut) in enumerate(futures, 1):
             value = runner.result(fut)
-            if span is None:
+            if kind == "vectorised":
                 results[name]["grid"] = value
+            elif kind == "trains":
+                results[name].setdefault("train_chunks", []).append((span, value["metrics"]))
+                results[name].setdefault("failures", []).extend(
+                    {"mu": float(trains["mu"][span[0] + i]), "k": float(trains["k"][span[0] + i]),
+                     "reason": f"sampled train {span[0] + i}: {reason}"} for i, reason in value["failures"])
             else:
                 results[name].setdefault("chunks", []).append((span, value["metrics"]))
                 results[name].setdefault("failures", []).extend(
@@ -454,12 +559,15 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         raise
     runner.close()
     n_grid = len(mus) * len(ks)
-    failures = {}
+    failures, train_metrics = {}, {}
     for spec in specs:
         r = results[spec.name]
         failures[spec.name] = r.get("failures", [])
         if status[spec.name] == "ok" and failures[spec.name]:
-            status[spec.name] = "failed" if len(failures[spec.name]) == len(points) else "partial"
+            everywhere = len(points) + (0 if trains is None else len(trains["mu"]))
+            status[spec.name] = "failed" if len(failures[spec.name]) == everywhere else "partial"
+        if "train_chunks" in r:
+            train_metrics[spec.name] = _merge_chunks(r["train_chunks"], len(trains["mu"]))
         if "grid" in r:
             grid, samp = r["grid"]
         else:
@@ -469,7 +577,21 @@ def run_sweep(problem, names=None, workers: int | None = None, scheduler: str | 
         designs[spec.name] = grid
         if samples is not None:
             sample_metrics[spec.name] = samp
-    return SweepResult(mus, ks, designs, samples, sample_metrics, status, failures, len(points))
+    return SweepResult(mus, ks, designs, samples, sample_metrics, status, failures,
+                       len(points) + (0 if trains is None else len(trains["mu"])), trains, train_metrics)
+
+
+def _sampled_trains(problem) -> dict:
+    """The sweep's sampled trains: masses from ``[uncertainty] mass``, (mu, k) uniform over the grid's
+    box, all from ``[sweep] seed`` (streams apart from the grid's random samples)."""
+    from .model.uncertainty import sample_masses
+
+    sw = problem.sweep
+    rng = np.random.default_rng([sw.seed, 1])
+    mu = rng.uniform(sw.mu.min, sw.mu.max, sw.trains)
+    k = rng.uniform(sw.k.min, sw.k.max, sw.trains)
+    return {"masses": sample_masses(problem.plant.masses, problem.box.loads, sw.trains, seed=[sw.seed, 2]),
+            "mu": mu, "k": k}
 
 
 @one_blas_thread

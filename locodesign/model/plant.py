@@ -145,13 +145,19 @@ class Plant:
         masses = (engine_mass,) + (car_mass,) * (n_units - 1)
         return cls(masses, (k,) * (n_units - 1), mu, g, (coupler_damping,) * (n_units - 1), powered)
 
-    def with_parameters(self, mu: float | None = None, k: float | None = None) -> "Plant":
-        """A copy with another friction coefficient and/or every stiffness set to ``k``."""
+    def with_parameters(self, mu: float | None = None, k: float | None = None, masses=None) -> "Plant":
+        """A copy with another friction coefficient, every stiffness set to ``k``, and/or other
+        masses (one per unit, kg: a train with other loads)."""
         changes = {}
         if mu is not None:
             changes["mu"] = float(mu)
         if k is not None:
             changes["stiffness"] = (float(k),) * len(self.stiffness)
+        if masses is not None:
+            masses = tuple(float(m) for m in masses)
+            if len(masses) != self.n_units:
+                raise ProblemError(f"masses has {len(masses)} entries, expected {self.n_units} (one per unit)")
+            changes["masses"] = masses
         return replace(self, **changes)
 
     # -- sizes and names ----------------------------------------------------

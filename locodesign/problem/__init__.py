@@ -205,6 +205,13 @@ def _check_against_plant(spec, plant: Plant) -> None:
     if spec.simulation.x0 is not None and len(spec.simulation.x0) != plant.n_states:
         raise ProblemError(f"has {len(spec.simulation.x0)} entries, expected {plant.n_states} (one per state "
                            f"{', '.join(plant.state_names)})", key="simulation.x0")
+    for i, load in enumerate(spec.uncertainty.mass if spec.uncertainty is not None else []):
+        if load.units[1] >= plant.n_units:
+            raise ProblemError(f"unit {load.units[1]} does not exist: the train has units 0 to {plant.n_units - 1}",
+                               key=f"uncertainty.mass[{i}].units")
+    if spec.sweep is not None and spec.sweep.trains and (spec.uncertainty is None or not spec.uncertainty.mass):
+        raise ProblemError("sampled trains need uncertain loads: [uncertainty] mass = [{ units = [first, last], "
+                           "range = [low, high] }]", key="sweep.trains")
     if spec.sweep is not None and plant.n_units < 2:
         raise ProblemError("a single-unit train has no coupler, so there is no k to sweep", key="sweep.k")
     for i, d in enumerate(spec.design):

@@ -28,7 +28,7 @@ from .. import limits
 from ..designs.weights import parse_poles, per_unit, weight_matrix
 from ..errors import ProblemError
 from ..model.plant import Plant
-from ..model.uncertainty import Box, Interval
+from ..model.uncertainty import Box, Interval, LoadRange
 
 Positive = Annotated[float, Field(gt=0)]
 NonNegative = Annotated[float, Field(ge=0)]
@@ -45,8 +45,25 @@ class Spec(BaseModel):
 
 
 # -- sections ---------------------------------------------------------------------
+class UnitBlockSpec(Spec):
+    """One block of a train in ``[plant] units``: ``count`` units of the same kind."""
+
+    count: Annotated[int, Field(ge=1, le=limits.MAX_UNITS)]
+    """How many units the block has."""
+    mass: Positive | Annotated[list[Positive], Field(min_length=1)]
+    """Mass of each unit, kg: one number, or a pattern repeated along the block (``[25e3, 100e3]``: empty,
+    loaded, empty, ...)."""
+    powered: bool = False
+    """Whether every unit of the block has a traction force (a locomotive block)."""
+
+    def masses(self) -> list[float]:
+        """The block's masses, unit by unit."""
+        pattern = self.mass if isinstance(self.mass, list) else [self.mass]
+        return [pattern[i % len(pattern)] for i in range(self.count)]
+
+
 class PlantSpec(Spec):
-    """``[plant]``: paper Table 1 by default; ``masses`` / ``k`` lists make a train."""
+    """``[plant]``: paper Table 1 by default; ``masses`` / ``k`` lists, or ``units`` blocks, make a train."""
 
     M1: Positive | None = None
     """Engine mass, kg (paper: 50)."""
@@ -54,6 +71,9 @@ class PlantSpec(Spec):
     """Car mass, kg (paper: 25)."""
     masses: list[Positive] | None = Field(None, min_length=1, max_length=limits.MAX_UNITS)
     """Mass of every unit, engine first, kg (instead of M1 and M2)."""
+    units: list[UnitBlockSpec] | None = Field(None, min_length=1)
+    """A long train as blocks, head first: ``[{ count = 1, mass = 120e3, powered = true }, { count = 48,
+    mass = [25e3, 100e3] }, ...]`` (instead of masses; the powered units come from the blocks)."""
     k: Positive | list[Positive] = 5.0
     """Coupler stiffness, N/m: one for every coupler or one per coupler."""
     mu: NonNegative = 0.002
@@ -67,20 +87,67 @@ class PlantSpec(Spec):
 
     @model_validator(mode="after")
     def _one_way_to_give_masses(self):
-        if self.masses is not None and (self.M1 is not None or self.M2 is not None):
-            raise ValueError("give either M1 and M2 or masses, not both")
+        given = [key for key in ("M1", "masses", "units") if key in self.model_fields_set
+                 or (key == "M1" and "M2" in self.model_fields_set)]
+        if len(given) > 1:
+            raise ValueError("give the masses one way: M1 and M2, masses, or units")
+        if self.units is not None:
+            if "powered" in self.model_fields_set:
+                raise ValueError("with units, say which blocks are powered (powered = true in a block), "
+                                 "not plant.powered")
+            if not any(block.powered for block in self.units):
+                raise ValueError("no block of units is powered: give the locomotives' block powered = true")
+            if sum(block.count for block in self.units) > limits.MAX_UNITS:
+                raise ValueError(f"the blocks have {sum(b.count for b in self.units)} units, more than the "
+                                 f"{limits.MAX_UNITS} allowed")
         return self
+
+    def unit_masses(self) -> list[float]:
+        """Every unit's mass, head first, however the file gives them."""
+        if self.units is not None:
+            return [m for block in self.units for m in block.masses()]
+        return self.masses or [50.0 if self.M1 is None else self.M1, 25.0 if self.M2 is None else self.M2]
+
+    def powered_units(self) -> list[int]:
+        """The indices of the powered units, however the file gives them."""
+        if self.units is None:
+            return list(self.powered)
+        out, start = [], 0
+        for block in self.units:
+            if block.powered:
+                out += list(range(start, start + block.count))
+            start += block.count
+        return out
 
     def build(self) -> Plant:
         """The :class:`~locodesign.model.plant.Plant` this section describes."""
-        masses = self.masses or [50.0 if self.M1 is None else self.M1, 25.0 if self.M2 is None else self.M2]
+        masses = self.unit_masses()
         n_couplings = len(masses) - 1
         for key, value in (("k", self.k), ("coupler_damping", self.coupler_damping)):
             if isinstance(value, list) and len(value) != n_couplings:
                 raise ProblemError(f"has {len(value)} entries, expected {n_couplings} (one per coupling)",
                                    key=f"plant.{key}")
         return Plant(tuple(masses), tuple(np.broadcast_to(self.k, (n_couplings,))), self.mu, self.g,
-                     tuple(np.broadcast_to(self.coupler_damping, (n_couplings,))), tuple(self.powered))
+                     tuple(np.broadcast_to(self.coupler_damping, (n_couplings,))), tuple(self.powered_units()))
+
+
+class LoadSpec(Spec):
+    """One uncertain load in ``[uncertainty] mass``: the mass of some units within a range."""
+
+    units: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
+    """``[first, last]``: the units (indices from 0, both included) whose mass is uncertain."""
+    range: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+    """``[low, high]`` of each such unit's mass, kg (empty to fully loaded)."""
+    each: bool = True
+    """Each unit its own mass in the range (wagons loaded independently); false: one mass for the block."""
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if self.units[0] > self.units[1]:
+            raise ValueError(f"units: first {self.units[0]} after last {self.units[1]}")
+        if self.range[0] > self.range[1]:
+            raise ValueError(f"range: lower bound {self.range[0]} exceeds upper bound {self.range[1]}")
+        return self
 
 
 class UncertaintySpec(Spec):
@@ -91,6 +158,11 @@ class UncertaintySpec(Spec):
     k: Annotated[list[Positive], Field(min_length=2, max_length=2)]
     """``[low, high]`` of the coupler stiffness, N/m (every coupler takes the same value)."""
 
+    mass: list[LoadSpec] = []
+    """Uncertain loads: ``[{ units = [1, 48], range = [25e3, 100e3] }, ...]``. The masses are sampled, never
+    covered by vertices (A is not affine in them): robust designs use sampled trains as scenarios and the
+    sweep's ``trains`` report says with what confidence a design holds over them (docs/designs.md)."""
+
     @field_validator("mu", "k")
     @classmethod
     def _ordered(cls, v):
@@ -100,7 +172,9 @@ class UncertaintySpec(Spec):
 
     def build(self) -> Box:
         """The :class:`~locodesign.model.uncertainty.Box` of this section."""
-        return Box(Interval(*self.mu), Interval(*self.k))
+        loads = tuple(LoadRange(load.units[0], load.units[1], load.range[0], load.range[1], load.each)
+                      for load in self.mass)
+        return Box(Interval(*self.mu), Interval(*self.k), loads)
 
 
 class SimulationSpec(Spec):
@@ -170,11 +244,15 @@ class SweepSpec(Spec):
     """Seed of the random points."""
     responses: bool = True
     """Also compute the response metrics (settling times, peaks), not only the modal ones."""
+    trains: Annotated[int, Field(ge=0)] = 0
+    """Sampled trains for the sampled robustness report: masses drawn from ``[uncertainty] mass``, (mu, k)
+    from the grid's box (seeded by ``seed``); each design's fraction that meets its region or limits, with a
+    95 % Clopper-Pearson lower bound, and the worst train."""
 
     @property
     def points(self) -> int:
-        """Grid points plus random samples."""
-        return self.mu.n * self.k.n + self.samples
+        """Grid points plus random samples (plus sampled trains)."""
+        return self.mu.n * self.k.n + self.samples + self.trains
 
 
 # -- design methods ---------------------------------------------------------------------

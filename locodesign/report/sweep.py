@@ -37,6 +37,10 @@ def sweep_dict(result, problem) -> dict:
                                     task_missed_points=result.task_missed(name))
     if result.samples is not None:
         out["samples"] = {"points": result.samples, "designs": result.sample_metrics}
+    if result.trains is not None:
+        out["trains"] = {"masses": result.trains["masses"], "mu": result.trains["mu"], "k": result.trains["k"],
+                         "designs": {name: dict(metrics, report=result.train_report(name))
+                                     for name, metrics in result.train_metrics.items()}}
     if problem.box is not None:
         b = problem.box
         out["box"] = {"mu": [b.mu.low, b.mu.high], "k": [b.k.low, b.k.high]}
@@ -95,11 +99,39 @@ def sweep_markdown(result, problem, figures: dict[str, str] | None = None) -> st
     out += ["## Worst case of each design, ranked by the worst spectral abscissa", "",
             "Each cell: the worst value over the grid and where it is, (mu, k).", "",
             markdown_table(header, body), ""]
+    out += trains_section(result)
     if figures:
         out += ["## Figures", ""]
         for fig_title, name in figures.items():
             out += [f"### {markdown_text(fig_title)}", "", f"![{markdown_text(fig_title)}]({name})", ""]
     return "\n".join(out)
+
+
+def trains_section(result) -> list[str]:
+    """The sampled robustness report over uncertain loads (Markdown lines; none without trains)."""
+    if result.trains is None:
+        return []
+    n = len(result.trains["mu"])
+    masses = np.asarray(result.trains["masses"])
+    rows = []
+    for name in result.train_metrics:
+        r = result.train_report(name)
+        w = r["worst"]
+        worst = "-" if w is None else (f"train {w['index']}: max Re s {w['spectral_abscissa']:.4g} "
+                                       f"({'meets' if w['met'] else 'misses'}), (mu, k) = ({w['mu']:.4g}, "
+                                       f"{w['k']:.4g}), masses {min(w['masses']):.4g} to {max(w['masses']):.4g} kg")
+        rows.append([markdown_text(name), f"{r['met']} of {r['trains']}", f"{r['fraction']:.4f}",
+                     f"{r['lower_bound_95']:.4f}", worst])
+    epsilon = 1.0 - 0.05 ** (1.0 / n)
+    return ["## Sampled trains (uncertain loads)", "",
+            f"{n} trains sampled: each unit's mass from [uncertainty] mass (masses {masses.min():.4g} to "
+            f"{masses.max():.4g} kg), (mu, k) uniform over the grid's box. A design meets a train when its "
+            "closed-loop poles are in its region (stable without one) and, for MPC, its runs hold every force "
+            "and deflection limit and meet the speed task where the limits allow it. The lower bound is the "
+            "one-sided 95 % Clopper-Pearson bound on the fraction of all such trains the design meets; the "
+            "masses are sampled, so nothing here is a guarantee over every load (A is not affine in the "
+            f"masses). With all {n} met, P(miss) <= {epsilon:.3g} with 95 % confidence.", "",
+            markdown_table(["design", "trains met", "fraction", "95 % lower bound", "worst train"], rows), ""]
 
 
 def write_sweep(result, problem, out) -> list[str]:

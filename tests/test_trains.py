@@ -1,0 +1,184 @@
+"""Trains of many units: the chain's modes, the compact `units` syntax, uncertain loads and the
+sweep's sampled robustness report (issue 13)."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.stats import binomtest
+
+import locodesign as ld
+from locodesign.analysis.modal import matrix_modal_table
+from locodesign.cli import main
+from locodesign.model.uncertainty import LoadRange, clopper_pearson_lower, sample_masses, samples_for
+from locodesign.errors import ProblemError
+from locodesign.problem import problem_from_dict
+from locodesign.sweep import run_sweep
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize("n_units", [2, 3, 10, 50, 100])
+def test_identical_units_have_the_chains_closed_form_modes(n_units):
+    # Free-free chain of N equal masses m and springs k (no friction): omega_j = 2 sqrt(k/m) sin(j pi / (2N)),
+    # j = 1 .. N-1, plus the rigid-body mode (e.g. Meirovitch, Elements of Vibration Analysis, the lumped rod).
+    m, k = 40.0, 7.0
+    plant = ld.Plant(tuple([m] * n_units), tuple([k] * (n_units - 1)), mu=0.0)
+    table = matrix_modal_table(plant.A)
+    assert table.rigid_body_modes == 2   # position and speed of the whole train (a Jordan block at 0)
+    oscillatory = table.kind.count("oscillatory")
+    assert oscillatory == 2 * (n_units - 1)
+    omega = np.sort(table.frequency[table.moving])[::2]   # each +-omega pair once
+    expected = 2.0 * np.sqrt(k / m) * np.sin(np.arange(1, n_units) * np.pi / (2 * n_units))
+    np.testing.assert_allclose(omega, expected, rtol=1e-9)
+    np.testing.assert_allclose(table.damping[table.moving], 0.0, atol=1e-9)   # no friction: undamped
+
+
+def test_two_units_are_the_papers_matrices():
+    # Paper eq. (5): A = [[0,1,0,0], [-k/M1, -2 mu g, k/M1, 0], [0,0,0,1], [k/M2, 0, -k/M2, -2 mu g]] ... as
+    # written in docs/paper.md with M1 = 50, M2 = 25, k = 5, mu = 0.002, g = 9.8; B = [0, 1/M1, 0, 0].
+    plant = problem_from_dict({"plant": {"units": [{"count": 1, "mass": 50.0, "powered": True},
+                                                   {"count": 1, "mass": 25.0}]},
+                               "design": [{"name": "o", "method": "open-loop"}]}).plant
+    np.testing.assert_array_equal(plant.A, ld.Plant.paper().A)
+    np.testing.assert_array_equal(plant.B, ld.Plant.paper().B)
+
+
+def test_units_blocks_repeat_their_mass_pattern_and_say_which_are_powered():
+    plant = problem_from_dict({"plant": {"units": [{"count": 1, "mass": 120e3, "powered": True},
+                                                   {"count": 5, "mass": [25e3, 100e3]},
+                                                   {"count": 2, "mass": 120e3, "powered": True}], "k": 8e6},
+                               "design": [{"name": "o", "method": "open-loop"}]}).plant
+    assert plant.masses == (120e3, 25e3, 100e3, 25e3, 100e3, 25e3, 120e3, 120e3)
+    assert plant.powered == (0, 6, 7) and plant.n_inputs == 3
+
+
+@pytest.mark.parametrize("plant, key", [
+    ({"units": [{"count": 3, "mass": 1.0}]}, "plant"),                                        # nothing powered
+    ({"units": [{"count": 3, "mass": 1.0, "powered": True}], "powered": [0]}, "plant"),       # two ways
+    ({"units": [{"count": 3, "mass": 1.0, "powered": True}], "masses": [1.0, 1.0]}, "plant"),
+    ({"units": [{"count": 0, "mass": 1.0, "powered": True}]}, "plant.units[0].count"),
+    ({"units": [{"count": 2, "mass": [], "powered": True}]}, "plant.units[0].mass"),
+])
+def test_bad_units_blocks_name_the_key(tmp_path, capsys, plant, key):
+    with pytest.raises(ProblemError) as error:
+        problem_from_dict({"plant": plant, "design": [{"name": "o", "method": "open-loop"}]})
+    assert error.value.key == key and "\n" not in error.value.one_line()
+
+
+def test_a_load_beyond_the_train_is_refused(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text('[plant]\nmasses = [50.0, 25.0, 25.0]\n[uncertainty]\nmu = [0.001, 0.01]\nk = [2.5, 10.0]\n'
+                    'mass = [{ units = [1, 3], range = [20.0, 80.0] }]\n[[design]]\nname = "o"\nmethod = "open-loop"\n')
+    assert main(["eig", str(path)]) == 2
+    assert "uncertainty.mass[0].units" in capsys.readouterr().err
+
+
+def test_sampled_masses_stay_in_their_ranges_and_blocks_move_together():
+    nominal = [120.0, 25.0, 25.0, 25.0, 100.0, 100.0]
+    loads = [LoadRange(1, 3, 20.0, 80.0), LoadRange(4, 5, 90.0, 110.0, each=False)]
+    m = sample_masses(nominal, loads, 2000, seed=3)
+    assert np.all(m[:, 0] == 120.0)
+    assert np.all((m[:, 1:4] >= 20.0) & (m[:, 1:4] <= 80.0)) and np.all(m[:, 4] == m[:, 5])
+    assert abs(m[:, 1:4].mean() - 50.0) < 1.5          # uniform on [20, 80]: mean 50, sd of the mean 0.4
+    assert not np.all(m[:, 1] == m[:, 2])
+
+
+@pytest.mark.parametrize("hits, n", [(100, 100), (97, 100), (0, 20), (5, 7), (299, 299)])
+def test_clopper_pearson_matches_scipys_exact_interval(hits, n):
+    # The one-sided 95 % bound is the lower end of the two-sided 90 % exact (Clopper-Pearson) interval.
+    reference = binomtest(hits, n).proportion_ci(confidence_level=0.90, method="exact").low
+    assert clopper_pearson_lower(hits, n) == pytest.approx(reference, rel=1e-9, abs=1e-12)
+
+
+def test_the_sample_size_bound_of_randomized_analysis():
+    # Tempo, Calafiore & Dabbene: n >= ln(1/delta) / ln(1/(1 - epsilon)); 299 for (0.01, 0.05), 59 for (0.05, 0.05).
+    assert samples_for(0.01, 0.05) == 299 and samples_for(0.05, 0.05) == 59
+    assert clopper_pearson_lower(59, 59) >= 0.95 - 1e-12   # the same statement as a confidence bound
+
+
+LOADS = """
+[plant]
+units = [{ count = 1, mass = 100.0, powered = true }, { count = 4, mass = [25.0, 60.0] }]
+k = 5.0
+[uncertainty]
+mu = [0.001, 0.01]
+k = [2.5, 10.0]
+mass = [{ units = [1, 4], range = [20.0, 80.0] }]
+[[design]]
+name = "lqr"
+method = "lqr"
+[[design]]
+name = "damped"
+method = "place"
+poles = [-0.5, -0.55, -0.6, -0.65, -0.7, "-0.3+0.5j", "-0.3-0.5j", "-0.35+1.0j", "-0.35-1.0j", -0.8]
+[[design]]
+name = "mpc"
+method = "mpc"
+backend = "daqp"
+F_max = 20.0
+horizon = 15
+[simulation]
+t_final = 15.0
+[sweep]
+mu = { min = 0.001, max = 0.01, n = 2 }
+k = { min = 2.5, max = 10.0, n = 2 }
+trains = 30
+"""
+
+
+@pytest.fixture(scope="module")
+def loads_sweep(tmp_path_factory):
+    path = tmp_path_factory.mktemp("loads") / "loads.toml"
+    path.write_text(LOADS)
+    problem = ld.load_problem(path)
+    return problem, run_sweep(problem, workers=1)
+
+
+def test_the_sampled_report_counts_what_numpy_finds_on_each_train(loads_sweep):
+    problem, result = loads_sweep
+    trains = result.trains
+    assert trains["masses"].shape == (30, 5)
+    design = ld.run_design(problem.plant, problem.design_spec("damped"), problem.box)
+    # Independent: numpy eigvals of A - B K on each sampled train, rigid mode (|s| < 1e-7) left out.
+    stable = []
+    for masses, mu, k in zip(trains["masses"], trains["mu"], trains["k"]):
+        p = problem.plant.with_parameters(mu=mu, k=k, masses=masses)
+        s = np.linalg.eigvals(p.A - p.B @ design.K)
+        stable.append(bool(np.all(s[np.abs(s) > 1e-7].real < 0)))
+    report = result.train_report("damped")
+    assert report["met"] == sum(stable) and report["trains"] == 30
+    assert report["lower_bound_95"] == pytest.approx(clopper_pearson_lower(sum(stable), 30))
+    sa = np.asarray(result.train_metrics["damped"]["spectral_abscissa"])
+    assert report["worst"]["index"] == int(np.argmax(sa)) and report["worst"]["masses"] == list(trains["masses"][int(np.argmax(sa))])
+
+
+def test_mpc_on_sampled_trains_holds_its_force_limit(loads_sweep):
+    _, result = loads_sweep
+    metrics = result.train_metrics["mpc"]
+    assert np.nanmax(metrics["max_force_violation"]) <= 1e-6
+    assert result.train_report("mpc")["met"] == int(np.nansum(metrics["met"]))
+    assert result.status["mpc"] == "ok"
+
+
+def test_sweep_json_and_report_carry_the_sampled_trains(tmp_path):
+    path = tmp_path / "loads.toml"
+    path.write_text(LOADS.replace('[[design]]\nname = "mpc"', '[[design]]\nname = "mpc-not-here"')
+                    .replace('method = "mpc"\nbackend = "daqp"\nF_max = 20.0\nhorizon = 15\n', 'method = "lqr"\nR = 2.0\n'))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    data = json.loads((out / "sweep.json").read_text())
+    assert len(data["trains"]["masses"]) == 30 and set(data["trains"]["designs"]) == {"lqr", "damped", "mpc-not-here"}
+    assert data["trains"]["designs"]["lqr"]["report"]["trains"] == 30
+    assert "## Sampled trains (uncertain loads)" in (out / "sweep.md").read_text()
+
+
+def test_sweep_json_with_trains_validates_against_its_schema(tmp_path):
+    jsonschema = pytest.importorskip("jsonschema")
+    path = tmp_path / "loads.toml"
+    path.write_text(LOADS.replace('[[design]]\nname = "mpc"\nmethod = "mpc"\nbackend = "daqp"\nF_max = 20.0\nhorizon = 15\n', ''))
+    out = tmp_path / "out"
+    assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
+    schema = json.loads((ROOT / "docs" / "schemas" / "sweep.schema.json").read_text())
+    jsonschema.Draft202012Validator(schema).validate(json.loads((out / "sweep.json").read_text()))
