@@ -39,7 +39,7 @@ from .errors import DesignError
 from .notebook import dataframe, html_table, number_text
 from .threads import one_blas_thread
 from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
-from .analysis.metrics import impulse_metrics, metric_grid, sample
+from .analysis.metrics import extremes, impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
 from .analysis.simulate import propagate, quadratic_integrals, settling_time
 from .model.plant import Plant
@@ -71,6 +71,32 @@ class FrequencyData:
     loop: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class CouplerForces:
+    """The largest (tension, > 0) and smallest (compression, < 0) force of every coupler along the
+    run the metrics come from (``run``: a response name), N.
+
+    ``exact``: exact between samples (a linear loop, :func:`~locodesign.analysis.metrics.extremes`),
+    or taken at the samples of a sampled-data run (MPC: where its limits are imposed).
+    """
+
+    run: str
+    max: np.ndarray
+    min: np.ndarray
+    exact: bool
+
+    def __post_init__(self):
+        for name in ("max", "min"):
+            object.__setattr__(self, name, readonly(np.asarray(getattr(self, name), dtype=float)))
+
+    def metrics(self) -> dict[str, float]:
+        """``peak_tension`` and ``peak_compression`` (>= 0, N) over every coupler."""
+        return {"peak_tension": float(max(0.0, self.max.max())), "peak_compression": float(max(0.0, -self.min.min()))}
+
+    def as_dict(self) -> dict:
+        return {"run": self.run, "exact": self.exact, "max": self.max.tolist(), "min": self.min.tolist()}
+
+
 @dataclass(frozen=True, kw_only=True)
 class Evaluation:
     """Everything the report shows for one design."""
@@ -89,6 +115,7 @@ class Evaluation:
     message: str = ""
     task: tuple = ()
     timings: Mapping[str, float] = field(default_factory=dict)
+    coupler_forces: CouplerForces | None = None
 
     @property
     def reason(self) -> str:
@@ -162,12 +189,16 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     if design.controller is not None:
         responses, metrics, timings, (missed, limited), task = _simulated_responses(design, plant, x0, t_final,
                                                                                     band, grade, box, progress)
+        couplers = _sampled_coupler_forces(plant, responses, "impulse" if design.controller.v_ref is None
+                                           else "initial")
         if missed:
             status, message = "missed", "speed task missed: " + "; ".join(missed)
         if limited:   # no controller within the limits could have: said, but not held against the design
             message = "; ".join(filter(None, [message, "the limits cannot do the speed task " + "; ".join(limited)]))
     else:
-        responses, metrics = _linear_responses(design, plant, x0, t_final, band, dt, modal)
+        responses, metrics, couplers = _linear_responses(design, plant, x0, t_final, band, dt, modal)
+    if couplers is not None:
+        metrics.update(couplers.metrics())
     metrics.update(spectral_abscissa=modal.spectral_abscissa, min_damping=modal.min_damping,
                    rigid_body_modes=float(modal.rigid_body_modes))
     # A sampled-data design's gain acts on the ZOH model: no continuous loop to break.
@@ -184,7 +215,7 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         locus = root_locus(plant.A, plant.B[:, :1], plant.C)
     return Evaluation(name=design.name, method=design.method, status=status, K=design.K, modal=modal,
                       responses=responses, frequency=freq, root_locus=locus, margins=margins, metrics=metrics,
-                      design=design, message=message, task=tuple(task), timings=timings)
+                      design=design, message=message, task=tuple(task), timings=timings, coupler_forces=couplers)
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:
@@ -238,18 +269,34 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     deflections = np.hstack([plant.deflection_matrix, np.zeros((len(plant.deflection_matrix), N - plant.n_states))])
     metrics = {name: float(v[0]) for name, v in impulse_metrics(
         A[None], B0, C_v1, deflections, R, t_final, band, rigid_tolerance(A), sa, w_max).items()}
-    if R is None:
-        metrics.update(peak_force=0.0, control_energy=0.0)
-    elif np.isfinite(metrics["metric_step_s"]):
+    Xm = None
+    if np.isfinite(metrics["metric_step_s"]):
         T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
         Xm = sample(A[None], B0, hm, n_m)[:, 0]
+    if R is None:
+        metrics.update(peak_force=0.0, control_energy=0.0)
+    elif Xm is not None:
         Md = quadratic_integrals(A, R.T @ R, hm)
         metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
     else:
         metrics["control_energy"] = float("inf")
     if design.output_feedback is not None:
         metrics.update(noise_rms(design, plant))
-    return responses, metrics
+    couplers = None
+    if plant.n_units > 1:
+        rows = np.hstack([plant.coupler_force_matrix, np.zeros((plant.n_units - 1, N - plant.n_states))])
+        high, low = (extremes(A, np.arange(n_m) * hm, Xm, rows) if Xm is not None
+                     else (np.full(len(rows), np.inf), np.full(len(rows), -np.inf)))
+        couplers = CouplerForces("impulse", high, low, exact=True)
+    return responses, metrics, couplers
+
+
+def _sampled_coupler_forces(plant: Plant, responses, run: str) -> CouplerForces | None:
+    """Coupler-force extremes of a sampled-data run, at its samples (where an MPC imposes its limits)."""
+    if plant.n_units < 2:
+        return None
+    f = responses[run].x @ plant.coupler_force_matrix.T
+    return CouplerForces(run, f.max(axis=0), f.min(axis=0), exact=False)
 
 
 def noise_rms(design, plant: Plant) -> dict[str, float]:

@@ -182,3 +182,67 @@ def test_sweep_json_with_trains_validates_against_its_schema(tmp_path):
     assert main(["sweep", str(path), "--out", str(out), "--workers", "1"]) == 0
     schema = json.loads((ROOT / "docs" / "schemas" / "sweep.schema.json").read_text())
     jsonschema.Draft202012Validator(schema).validate(json.loads((out / "sweep.json").read_text()))
+
+
+# -- coupler forces along the train ----------------------------------------------------------
+
+FIVE_UNITS = {"masses": [50.0, 25.0, 40.0, 30.0, 20.0], "k": [5.0, 4.0, 6.0, 5.0], "coupler_damping": 0.3,
+              "mu": 0.002, "g": 9.8, "powered": [0, 2]}
+
+
+def test_coupler_force_extremes_of_a_linear_loop_are_exact_between_samples():
+    from scipy.linalg import expm
+    from scipy.optimize import minimize_scalar
+
+    problem = problem_from_dict({"plant": FIVE_UNITS, "design": [
+        {"name": "lqr", "method": "lqr", "Q": [10.0, 1.0] * 5, "R": 0.01}]})
+    design = ld.run_design(problem.plant, problem.design_spec("lqr"), problem.box)
+    cf = ld.evaluate(design).coupler_forces
+    assert cf.run == "impulse" and cf.exact and cf.max.shape == (4,)
+    # Independent: a 1 ms grid of expm steps over 100 s, then a bounded scalar search around each
+    # sampled extreme of k_j (x_j - x_j+1) + c_j (v_j - v_j+1), written here from the parameters.
+    A = design.closed_loop_A(problem.plant)
+    x0 = problem.plant.B[:, 0]
+    t = np.arange(100_001) * 1e-3
+    Phi, X = expm(A * 1e-3), np.empty((len(t), 10))
+    X[0] = x0
+    for i in range(1, len(t)):
+        X[i] = Phi @ X[i - 1]
+    for j, k in enumerate(FIVE_UNITS["k"]):
+        row = np.zeros(10)
+        row[[2 * j, 2 * j + 2]] = k, -k
+        row[[2 * j + 1, 2 * j + 3]] = 0.3, -0.3
+        y = X @ row
+        for sign, found in ((1.0, cf.max[j]), (-1.0, cf.min[j])):
+            i = int(np.argmax(sign * y))
+            best = minimize_scalar(lambda s: -sign * (row @ expm(A * s) @ x0), bounds=(t[i - 1], t[i + 1]),
+                                   method="bounded", options={"xatol": 1e-12})
+            assert found == pytest.approx(row @ expm(A * best.x) @ x0, rel=1e-10, abs=1e-15)
+    metrics = ld.evaluate(design).metrics
+    assert metrics["peak_tension"] == pytest.approx(cf.max.max()) and metrics["peak_compression"] == pytest.approx(-cf.min.min())
+
+
+def test_an_mpc_speed_task_reports_its_coupler_forces_at_its_samples(tmp_path):
+    problem = problem_from_dict({"plant": FIVE_UNITS, "design": [
+        {"name": "speed", "method": "mpc", "backend": "daqp", "v_ref": 1.0, "F_max": [4.0, 3.0],
+         "F_min": [-2.0, -2.0], "horizon": 20, "R": 0.01}], "simulation": {"t_final": 20.0}})
+    design = ld.run_design(problem.plant, problem.design_spec("speed"), problem.box)
+    ev = ld.evaluate(design, t_final=20.0)
+    cf = ev.coupler_forces
+    assert cf.run == "initial" and not cf.exact
+    x = ev.responses["initial"].x
+    first = 5.0 * (x[:, 0] - x[:, 2]) + 0.3 * (x[:, 1] - x[:, 3])   # coupler 1 by hand
+    assert cf.max[0] == pytest.approx(first.max(), rel=1e-12) and cf.min[0] == pytest.approx(first.min(), rel=1e-12)
+    # Accelerating from rest pulls every coupler: the head coupler carries the most tension.
+    assert cf.max[0] > 0.5 and ev.metrics["peak_tension"] == pytest.approx(cf.max.max())
+
+
+def test_the_report_draws_the_coupler_forces_along_the_train(tmp_path):
+    out = tmp_path / "dp"
+    assert main(["compare", str(Path(__file__).parents[1] / "problems" / "distributed-power.toml"), "--out", str(out)]) == 0
+    data = json.loads((out / "results.json").read_text())
+    for design in data["designs"]:
+        assert len(design["coupler_forces"]["max"]) == 2, design["name"]
+        assert design["metrics"]["peak_tension"] == pytest.approx(max(design["coupler_forces"]["max"]))
+    assert (out / "coupler_forces.png").stat().st_size > 10_000
+    assert "Peak tension and compression of every coupler" in (out / "report.md").read_text()

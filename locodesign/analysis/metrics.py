@@ -176,6 +176,34 @@ def peaks(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray, offsets
     return best
 
 
+def extremes(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(max_t r'x(t), min_t r'x(t))`` for every row ``r`` of one closed loop ``x' = A x``: (q,) each,
+    exact between the samples ``X`` (n, N) on the uniform grid ``t``.
+
+    Signed, unlike :func:`peaks`: a coupler's peak tension and peak compression.  Each row's best
+    sample is refined by Newton's method on ``r' A x = 0`` within the two intervals around it, the
+    rows taken as a stack of the same plant; a refined value is kept only where it improves on the sample.
+    """
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    q, n = rows.shape
+    if q == 0:
+        return np.zeros(0), np.zeros(0)
+    Y = X @ rows.T                                               # (samples, q)
+    h = t[1] - t[0]
+    stack = np.broadcast_to(A, (q, n, n))
+    dot = lambda v: np.einsum("qn,qn->q", v, rows)               # noqa: E731 (one row per stacked plant)
+    out = []
+    for sign in (1.0, -1.0):
+        i = np.argmax(sign * Y, axis=0)
+        sampled = Y[i, np.arange(q)]
+        start = np.maximum(i - 1, 0)
+        span = (np.minimum(i + 1, len(t) - 1) - start) * h
+        s = _newton(stack, X[start], (i - start) * h, 0.0, span, lambda x, ax, a2x: (dot(ax), dot(a2x)))
+        value = dot(_states(stack, X[start], s))
+        out.append(np.where(sign * value > sign * sampled, value, sampled))
+    return out[0], out[1]
+
+
 GRAZE = 1e-2   # a sampled local maximum this close below the band may exceed it between samples
 
 

@@ -308,6 +308,12 @@ class Plant:
         rows = [self.output_matrix(f"deflection{j}")[0] for j in range(1, self.n_units)]
         return _readonly(np.array(rows).reshape(-1, self.n_states))
 
+    @cached_property
+    def coupler_force_matrix(self) -> np.ndarray:
+        """Rows ``k_j (x_j - x_{j+1}) + c_j (v_j - v_{j+1})``: every coupler's force, N (tension positive)."""
+        rows = [self.output_matrix(f"coupler_force{j}")[0] for j in range(1, self.n_units)]
+        return _readonly(np.array(rows).reshape(-1, self.n_states))
+
     def state_space(self, output: str = "v1") -> StateSpace:
         """The plant from F to a named output (default the paper's v1)."""
         return StateSpace(self.A, self.B, self.output_matrix(output), np.zeros((1, self.n_inputs)),

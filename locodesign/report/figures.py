@@ -170,6 +170,51 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
     return None if fig is None else _save(fig, path)
 
 
+RUN_TITLES = {"impulse": "unit force impulse on the engine", "initial": "speed task from rest"}
+
+
+def draw_coupler_forces(evaluations):
+    """Peak tension (above 0) and compression (below 0) of every coupler, along the train: one
+    panel per run the metrics come from, one colour per design, a design's coupler limits dashed.
+
+    Returns ``None`` for a train without couplers or with no evaluated design.
+    """
+    rows = [ev for ev in evaluations if ev.coupler_forces is not None]
+    runs = list(dict.fromkeys(ev.coupler_forces.run for ev in rows))
+    if not runs:
+        return None
+    palette = colors(evaluations)
+    fig, axes = _figure(len(runs), 1, (9, 3.4 * len(runs) + 0.6), squeeze=False)
+    for ax, run in zip(axes[:, 0], runs):
+        for ev in (ev for ev in rows if ev.coupler_forces.run == run):
+            cf = ev.coupler_forces
+            j = np.arange(1, len(cf.max) + 1)
+            style = dict(color=palette[ev.name], marker="." if len(j) > 30 else "o", ms=4, lw=1.2)
+            ax.plot(j, _shown(cf.max), label=label(ev), **style)
+            ax.plot(j, _shown(cf.min), **style)
+            limits = getattr(getattr(ev.design, "controller", None), "coupler_limits", None)
+            if limits is not None:
+                for bound in limits:
+                    ax.plot(j, np.broadcast_to(bound, j.shape), color=palette[ev.name], lw=0.9, ls="--")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set_ylabel("coupler force (N)\ntension > 0 > compression")
+        ax.set_title(RUN_TITLES.get(run, run) + (" (limits dashed)" if any(
+            getattr(getattr(ev.design, "controller", None), "coupler_limits", None) is not None for ev in rows)
+            else ""))
+        ax.grid(True, alpha=0.3)
+        ax.xaxis.get_major_locator().set_params(integer=True)
+        _legend_outside(ax)
+    axes[-1, 0].set_xlabel("coupler j (between units j and j + 1, from the head)")
+    fig.suptitle("Peak coupler forces along the train")
+    return fig
+
+
+def coupler_forces_figure(evaluations, path) -> Path | None:
+    """:func:`draw_coupler_forces` saved to ``path`` (nothing written when there is nothing to draw)."""
+    fig = draw_coupler_forces(evaluations)
+    return None if fig is None else _save(fig, path)
+
+
 def draw_bode(evaluations, title: str = "Bode: force on the engine to v1"):
     """Magnitude (dB) and phase (deg) of the closed loop from an engine force to v1."""
     palette = colors(evaluations)

@@ -133,6 +133,8 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
         "measures": design.measures if design is not None else "-",
         "metrics_from": metrics_run(ev),
     }
+    if ev.coupler_forces is not None:
+        out["coupler_forces"] = ev.coupler_forces.as_dict()
     if ev.task:
         out["task"] = [result.as_dict() for result in ev.task]
     if with_metrics:

@@ -20,6 +20,8 @@ METRIC_LABELS = {
     "settling_time_deflection": ("settling time deflection", "s"),
     "peak_deflection": ("peak coupler deflection", "m"),
     "peak_force": ("peak force", "N"),
+    "peak_tension": ("peak coupler tension", "N"),
+    "peak_compression": ("peak coupler compression", "N"),
     "control_energy": ("control energy int F^2 dt", "N^2 s"),
     "gain_margin_db": ("gain margin", "dB"),
     "phase_margin_deg": ("phase margin", "deg"),

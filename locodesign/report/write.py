@@ -17,6 +17,7 @@ FIGURES = {
     "step.png": "Step responses",
     "each_design.png": "Force and coupler deflection of each design, from [simulation] x0 "
                        "(speed-task MPC: from rest)",
+    "coupler_forces.png": "Peak tension and compression of every coupler along the train",
     "bode.png": "Bode (paper Figs. 3 and 6)",
     "root_locus.png": "Root locus (paper Fig. 4)",
     "poles.png": "Pole map",
@@ -34,6 +35,7 @@ def draw_figures(result, out: Path) -> list[Path]:
         figures.response_figure(evaluations, "step", out / "step.png", "Unit force step on the engine"),
         figures.per_design_figure(evaluations[1:], "initial", out / "each_design.png",
                                   "Force and deflection of each design"),
+        figures.coupler_forces_figure(evaluations, out / "coupler_forces.png"),
         figures.bode_figure(evaluations, out / "bode.png"),
         figures.root_locus_figure(evaluations, out / "root_locus.png"),
         figures.pole_map_figure(evaluations, out / "poles.png"),
