@@ -28,10 +28,11 @@ its modal table is that of the linear gain it applies when no limit is active.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Mapping
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, matrix_balance
 
 from . import limits
 from .design import Design, readonly
@@ -212,10 +213,18 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     freq = locus = None
     if detail:
         freq = _frequency_data(design, plant) if design.dt is None else None
-        locus = root_locus(plant.A, plant.B[:, :1], plant.C)
+        locus = _plant_root_locus(plant)
     return Evaluation(name=design.name, method=design.method, status=status, K=design.K, modal=modal,
                       responses=responses, frequency=freq, root_locus=locus, margins=margins, metrics=metrics,
                       design=design, message=message, task=tuple(task), timings=timings, coupler_forces=couplers)
+
+
+@lru_cache(maxsize=8)
+def _plant_root_locus(plant: Plant) -> RootLocus:
+    """The plant's output root locus from the first powered unit's force to v1: the same for every
+    design of a report, so computed once per plant (a 200-state train takes seconds)."""
+    locus = root_locus(plant.A, plant.B[:, :1], plant.C)
+    return RootLocus(readonly(locus.gains), readonly(locus.poles), readonly(locus.zeros))
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:
@@ -261,31 +270,37 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     responses = {name: _response(plant, None, t, X, force(X)) for name, X in
                  (("impulse", impulse), ("step", step), ("initial", initial))}
 
-    # Metrics: the one batched implementation the sweep uses too, here for one closed loop.
+    # Metrics: the one batched implementation the sweep uses too, here for one closed loop, in
+    # balanced coordinates (a diagonal similarity by powers of two, so exact): the stiff couplers
+    # of a long train make ||A||_1 twenty times the spectral radius, which the exact Taylor steps
+    # between samples would pay for in pieces.
+    Ab, (scale, _) = matrix_balance(A, permute=False, separate=True)
+    x_b = B0 / scale
+    R_b = None if R is None else R * scale
     w = modal.frequency[modal.moving]
     sa, w_max = np.array([modal.spectral_abscissa]), np.array([w.max() if len(w) else 1.0])
     pad = np.zeros((1, N - plant.n_states))
-    C_v1 = np.hstack([plant.C, pad])[0]
+    C_v1 = np.hstack([plant.C, pad])[0] * scale
     deflections = np.hstack([plant.deflection_matrix, np.zeros((len(plant.deflection_matrix), N - plant.n_states))])
     metrics = {name: float(v[0]) for name, v in impulse_metrics(
-        A[None], B0, C_v1, deflections, R, t_final, band, rigid_tolerance(A), sa, w_max).items()}
+        Ab[None], x_b, C_v1, deflections * scale, R_b, t_final, band, rigid_tolerance(A), sa, w_max).items()}
     Xm = None
     if np.isfinite(metrics["metric_step_s"]):
         T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
-        Xm = sample(A[None], B0, hm, n_m)[:, 0]
+        Xm = sample(Ab[None], x_b, hm, n_m)[:, 0]
     if R is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
     elif Xm is not None:
-        Md = quadratic_integrals(A, R.T @ R, hm)
-        metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
+        Md = quadratic_integrals(Ab, R_b.T @ R_b, hm)
+        metrics["control_energy"] = float(np.sum((Xm[:-1] @ Md) * Xm[:-1]))
     else:
         metrics["control_energy"] = float("inf")
     if design.output_feedback is not None:
         metrics.update(noise_rms(design, plant))
     couplers = None
     if plant.n_units > 1:
-        rows = np.hstack([plant.coupler_force_matrix, np.zeros((plant.n_units - 1, N - plant.n_states))])
-        high, low = (extremes(A, np.arange(n_m) * hm, Xm, rows) if Xm is not None
+        rows = np.hstack([plant.coupler_force_matrix, np.zeros((plant.n_units - 1, N - plant.n_states))]) * scale
+        high, low = (extremes(Ab, np.arange(n_m) * hm, Xm, rows) if Xm is not None
                      else (np.full(len(rows), np.inf), np.full(len(rows), -np.inf)))
         couplers = CouplerForces("impulse", high, low, exact=True)
     return responses, metrics, couplers

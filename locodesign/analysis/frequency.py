@@ -19,13 +19,18 @@ import scipy.linalg
 
 
 def frequency_response(A, B, C, omega) -> np.ndarray:
-    """``C (j w I - A)^-1 B`` for each ``w`` in ``omega``: shape ``(len(omega), p, m)``."""
-    A = np.asarray(A)
-    n = A.shape[0]
+    """``C (j w I - A)^-1 B`` for each ``w`` in ``omega``: shape ``(len(omega), p, m)``.
+
+    By python-control's evaluation (SLICOT's TB05AD when slycot is there: one Hessenberg
+    reduction, then O(n^2) per frequency; a dense solve per frequency took 4 s for a
+    200-state train on 800 frequencies, this 0.2 s).
+    """
+    import control
+
+    A, B, C = (np.atleast_2d(np.asarray(a, dtype=float)) for a in (A, B, C))
     omega = np.asarray(omega, dtype=float)
-    M = 1j * omega[:, None, None] * np.eye(n) - A
-    X = np.linalg.solve(M, np.broadcast_to(np.asarray(B, dtype=complex), (len(omega),) + np.shape(B)))
-    return np.asarray(C) @ X
+    system = control.StateSpace(A, B, C, np.zeros((C.shape[0], B.shape[1])), remove_useless_states=False)
+    return np.moveaxis(np.asarray(system(1j * omega, squeeze=False), dtype=complex), -1, 0)
 
 
 def default_omega(A, n: int = 800) -> np.ndarray:
@@ -444,9 +449,16 @@ def invariant_zeros(A, B, C, D=None) -> np.ndarray:
     return zeros[np.lexsort((zeros.imag, zeros.real))]
 
 
+def locus_gains(n: int) -> np.ndarray:
+    """0 and a log grid of output gains 1e-3..1e3: 600 for up to 40 states, fewer for larger models
+    (the same cost in eigenvalue problems of n^3: at least 120; a 200-state train takes about 2 s)."""
+    count = 600 if n <= 40 else max(120, int(600 * (40 / n) ** 3))
+    return np.concatenate([[0.0], np.logspace(-3, 3, count)])
+
+
 def root_locus(A, B, C, gains=None) -> RootLocus:
     """Root locus of the output loop ``u = -g y`` (the paper's Fig. 4)."""
-    gains = np.concatenate([[0.0], np.logspace(-3, 3, 600)]) if gains is None else np.asarray(gains, dtype=float)
     A, B, C = (np.asarray(a, dtype=float) for a in (A, B, C))
+    gains = locus_gains(A.shape[0]) if gains is None else np.asarray(gains, dtype=float)
     stacked = A[None] - gains[:, None, None] * (B @ C)[None]
     return RootLocus(gains, np.linalg.eigvals(stacked), invariant_zeros(A, B, C))

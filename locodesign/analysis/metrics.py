@@ -73,7 +73,8 @@ def sample(A: np.ndarray, x0: np.ndarray, h: float, n: int) -> np.ndarray:
     P, filled = Phi, 1
     while filled < n:
         take = min(filled, n - filled)
-        X[filled:filled + take] = np.einsum("gij,tgj->tgi", P, X[:take])
+        # (g, t, n) @ (g, n, n)': batched BLAS products (an einsum loops in C without BLAS).
+        X[filled:filled + take] = np.matmul(X[:take].transpose(1, 0, 2), P.transpose(0, 2, 1)).transpose(1, 0, 2)
         filled += take
         P = P @ P
     return X
@@ -104,22 +105,37 @@ def _expm(M: np.ndarray) -> np.ndarray:
     return E
 
 
+MAX_PIECES = 64          # Taylor pieces of one step before expm is cheaper (a very coarse grid)
+
+
+def _apply(A: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``A_g x_g`` for every plant g: ``A`` a stack (g, n, n), or one matrix (n, n) that all share."""
+    return x @ A.T if A.ndim == 2 else np.einsum("gij,gj->gi", A, x)
+
+
 def _states(A: np.ndarray, X_start: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """``expm(A_g s_g) x_g`` for every plant g.
+    """``expm(A_g s_g) x_g`` for every plant g (``A`` a stack, or one matrix all rows share).
 
     Within a few samples of the grid ``||A s||`` is small, where the Taylor series (in
     batched matrix-vector products) is exact to roundoff and a hundred times cheaper than
-    ``expm`` per matrix; larger steps (a coarse grid) take ``expm``.
+    ``expm`` per matrix; a larger ``||A s||`` (stiff couplers, a coarse grid) is taken in
+    pieces of norm <= 1, and only beyond ``MAX_PIECES`` pieces by ``expm``.
     """
     s = np.asarray(s, dtype=float)
-    norm = float((np.abs(A).sum(axis=1).max(axis=1) * np.abs(s)).max(initial=0.0))
-    if norm > 1.0:
+    row_norm = np.abs(A).sum(axis=-2).max(axis=-1)      # ||A_g||_1, (g,) or a scalar
+    norm = float((row_norm * np.abs(s)).max(initial=0.0))
+    pieces = max(1, math.ceil(norm))
+    if pieces > MAX_PIECES:
+        if A.ndim == 2:
+            return np.stack([expm(A * si) @ x for si, x in zip(s, X_start)])
         return np.einsum("gij,gj->gi", expm(A * s[:, None, None]), X_start)
     y = np.array(X_start, dtype=float)
-    term = y.copy()
-    for j in range(1, _taylor_terms(norm) + 1):
-        term = np.einsum("gij,gj->gi", A, term) * (s / j)[:, None]
-        y += term
+    piece = s / pieces
+    for _ in range(pieces):
+        term = y.copy()
+        for j in range(1, _taylor_terms(norm / pieces) + 1):
+            term = _apply(A, term) * (piece / j)[:, None]
+            y += term
     return y
 
 
@@ -131,7 +147,7 @@ def _newton(A, X_start, s0, lo, hi, residual):
     scale = np.max(np.abs(hi), initial=0.0)
     for _ in range(NEWTON_STEPS):
         x = _states(A, X_start, s)
-        r, dr = residual(x, np.einsum("gij,gj->gi", A, x), np.einsum("gij,gj->gi", A2, x))
+        r, dr = residual(x, _apply(A, x), _apply(A2, x))
         step = np.where(np.abs(dr) > 0, r / np.where(dr == 0, 1.0, dr), 0.0)
         s_new = np.clip(s - step, lo, hi)
         done = np.abs(s_new - s).max(initial=0.0) <= 1e-14 * max(scale, 1e-300)
@@ -182,15 +198,14 @@ def extremes(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray) -> t
 
     Signed, unlike :func:`peaks`: a coupler's peak tension and peak compression.  Each row's best
     sample is refined by Newton's method on ``r' A x = 0`` within the two intervals around it, the
-    rows taken as a stack of the same plant; a refined value is kept only where it improves on the sample.
+    rows taken as plants that share ``A``; a refined value is kept only where it improves on the sample.
     """
     rows = np.atleast_2d(np.asarray(rows, dtype=float))
-    q, n = rows.shape
+    q = rows.shape[0]
     if q == 0:
         return np.zeros(0), np.zeros(0)
     Y = X @ rows.T                                               # (samples, q)
     h = t[1] - t[0]
-    stack = np.broadcast_to(A, (q, n, n))
     dot = lambda v: np.einsum("qn,qn->q", v, rows)               # noqa: E731 (one row per stacked plant)
     out = []
     for sign in (1.0, -1.0):
@@ -198,8 +213,8 @@ def extremes(A: np.ndarray, t: np.ndarray, X: np.ndarray, rows: np.ndarray) -> t
         sampled = Y[i, np.arange(q)]
         start = np.maximum(i - 1, 0)
         span = (np.minimum(i + 1, len(t) - 1) - start) * h
-        s = _newton(stack, X[start], (i - start) * h, 0.0, span, lambda x, ax, a2x: (dot(ax), dot(a2x)))
-        value = dot(_states(stack, X[start], s))
+        s = _newton(A, X[start], (i - start) * h, 0.0, span, lambda x, ax, a2x: (dot(ax), dot(a2x)))
+        value = dot(_states(A, X[start], s))
         out.append(np.where(sign * value > sign * sampled, value, sampled))
     return out[0], out[1]
 

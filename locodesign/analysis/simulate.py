@@ -21,12 +21,13 @@ def propagate(Phi: np.ndarray, x0: np.ndarray, n_samples: int) -> np.ndarray:
     ``x0`` may also be ``(n, m)`` (m initial states at once); the result is then
     ``(n_samples, n, m)``.
     """
-    X = np.asarray(x0, dtype=float)[None, ...]
+    x0 = np.asarray(x0, dtype=float)
+    X = (x0[:, None] if x0.ndim == 1 else x0)[None]    # as columns: BLAS products, not einsum loops
     P = Phi
     while X.shape[0] < n_samples:
-        X = np.concatenate([X, np.einsum("ij,tj...->ti...", P, X)], axis=0)
+        X = np.concatenate([X, np.matmul(P, X)], axis=0)   # (t, n, m) or (t, n, 1)
         P = P @ P
-    return X[:n_samples]
+    return X[:n_samples, :, 0] if x0.ndim == 1 else X[:n_samples]
 
 
 def quadratic_integrals(A: np.ndarray, M: np.ndarray, h: float) -> np.ndarray:
