@@ -170,13 +170,21 @@ def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
     return dict(zip(MODAL_METRICS, out))
 
 
+EIG_BLOCK_VALUES = 1 << 20
+
+
 def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=None):
     """The same metrics at scattered points (numpy eigvals; ZOH poles through log(z)/dt when dt is set)."""
     mus, ks = np.atleast_1d(mus), np.atleast_1d(ks)
     tol = rigid_tolerance(plant.A)
     if dt is None:
-        A = plant.A_at(mus, ks) - (plant.B @ K)[None]
-        roots = np.linalg.eigvals(A)
+        BK = plant.B @ K
+        roots = np.empty((len(mus), plant.n_states), dtype=complex)
+        # In blocks of about 8 MB of matrices: 10^5 points of a 10-unit train are 320 MB at once.
+        block = max(1, EIG_BLOCK_VALUES // plant.n_states ** 2)
+        for start in range(0, len(mus), block):
+            stop = min(start + block, len(mus))
+            roots[start:stop] = np.linalg.eigvals(plant.A_at(mus[start:stop], ks[start:stop]) - BK)
     else:
         from scipy.linalg import expm
 
