@@ -72,8 +72,11 @@ def settings_from_spec(plant: Plant, spec) -> MpcSettings:
         raise ProblemError(f"must be below F_max on every powered unit, got {F_min.tolist()} vs {F_max.tolist()}",
                            key="F_min")
     dF_max = None if spec.dF_max is None else per_unit(spec.dF_max, m, "dF_max")
+    couplers = spec.coupler_limits(plant)
+    f_min, f_max = (None, None) if couplers is None else couplers
     return MpcSettings(spec.dt, spec.horizon, F_min, F_max, Q, R, dF_max, spec.deflection_max,
-                       spec.deflection_penalty, spec.deflection_soft)
+                       spec.deflection_penalty, spec.deflection_soft, coupler_force_max=f_max,
+                       coupler_force_min=f_min, coupler_penalty=spec.coupler_penalty, move_block=spec.move_block)
 
 
 def mpc(plant: Plant, spec, box=None) -> Design:
@@ -104,20 +107,23 @@ def mpc(plant: Plant, spec, box=None) -> Design:
         S = settings.R + pc.Bd.T @ pc.P @ pc.Bd
         K_task = np.linalg.solve(S, pc.Bd.T @ pc.P @ pc.Ad)
     tau = spec.observer_time_constant if spec.v_ref is not None and spec.offset_free else None
-    policy = MpcPolicy(spec.backend, qp, tuple(pieces), settings, plant, tau, K_task, softened)
+    policy = MpcPolicy(spec.backend, qp, tuple(pieces), settings, plant, tau, K_task, softened, qp.hardened())
     if spec.backend != "clipped-lqr":
         policy.solver_chain()        # compile what the backend compiles (CVXPY) now, not in the first run
+        policy.hardened_chain()
     build = time.perf_counter() - start
 
     gain = qp.unconstrained_first_move()          # F0 = gain @ theta when nothing is active
     K = -gain[:, : plant.n_states]                # u = -K x
     if K_task is not None:
         K = K_task @ pc.task.T
-    cert = _certificate(pc, settings, K, nominal_only=len(plants) == 1)
+    # The unconstrained MPC is exactly the discrete LQR only with one scenario and every move free.
+    cert = _certificate(pc, settings, K, nominal_only=len(plants) == 1 and settings.move_block == 1)
     details = {"scenarios": [list(p) for p in params], "horizon": spec.horizon, "dt": spec.dt,
                "unconstrained_gain_check": cert.checks.get("gain_vs_dlqr"), "qp_size": list(qp.A.shape),
                "n_variables": int(qp.H.shape[0]), "F_min": settings.F_min, "F_max": settings.F_max,
-               "offset_free": tau is not None}
+               "offset_free": tau is not None, "move_block": settings.move_block,
+               "coupler_force_min": settings.coupler_force_min, "coupler_force_max": settings.coupler_force_max}
     solver = SolverInfo(SOLVER_NAMES[spec.backend], "built", None, None, build)
     return Design(name=spec.name, method=spec.method, plant=plant, status="ok" if cert.passed else "failed", K=K,
                   solver=solver, certificate=cert,
@@ -140,6 +146,6 @@ def _certificate(pieces, settings, K, nominal_only) -> Certificate:
     return Certificate("mpc", bool(passed), checks, GAIN_TOL,
                        f"terminal P against the discrete Riccati equation (relative residual <= {DARE_TOL:g}); "
                        f"the QP's unconstrained first move (-H^-1 G) against the discrete LQR gain of the "
-                       f"nominal model (<= {GAIN_TOL:g}; multi-stage: the average over scenarios, so the check "
-                       "is informative only); force and constraint violations are checked on every step of every "
-                       "closed-loop run")
+                       f"nominal model (<= {GAIN_TOL:g}; multi-stage: the average over scenarios, and with move "
+                       "blocking a coarser plan, so the check is informative only); force and constraint violations "
+                       "are checked on every step of every closed-loop run")

@@ -60,6 +60,19 @@ def per_unit(value, n_inputs: int, key: str) -> np.ndarray:
     return v
 
 
+def per_coupler(value, n_couplers: int, key: str) -> np.ndarray:
+    """A coupler force limit given as one number or one per coupler -> an array of ``n_couplers``, finite."""
+    v = np.atleast_1d(np.asarray(value, dtype=float))
+    if v.shape == (1,):
+        v = np.full(n_couplers, float(v[0]))
+    elif v.shape != (n_couplers,):
+        expected = "1 (one coupler)" if n_couplers == 1 else f"1 or {n_couplers} (one per coupler)"
+        raise ProblemError(f"has {v.size} entries, expected {expected}", key=key)
+    if not np.all(np.isfinite(v)):
+        raise ProblemError(f"must be finite, got {v.tolist()}", key=key)
+    return v
+
+
 def parse_poles(values, n_states: int, n_inputs: int, key: str = "poles") -> np.ndarray:
     """Poles from numbers and strings like ``"-0.3+0.4j"``, checked for ``place``.
 

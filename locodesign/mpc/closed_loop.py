@@ -26,7 +26,12 @@ class ClosedLoopRun:
     ``F[k]`` (N, one column per powered unit) is held on ``[t_k, t_k+1)``; the last
     row is the move the controller would apply at ``t_final``, or NaN at a step
     where the run stopped.  ``source[k]`` names the solver whose answer was used,
-    ``"shifted plan"`` for a fallback, ``""`` for the stopping step.
+    ``"shifted plan"`` for a fallback, ``""`` for the stopping step.  ``coupler_force[k]``
+    (N, tension positive) is every coupler's force at sample k on the simulated plant;
+    ``coupler_excess`` the largest amount by which one left the design's coupler limits
+    (0 within, or without limits) and ``coupler_excess_at`` where: (sample, coupler), 0-based;
+    ``hardened_steps`` counts the steps whose soft answer used the coupler slack and were solved
+    again with the coupler limits hard (and feasible).
     """
 
     t: np.ndarray
@@ -45,6 +50,10 @@ class ClosedLoopRun:
     fallback_steps: int = 0
     softened_steps: int = 0
     deflection_excess: float = 0.0
+    coupler_force: np.ndarray | None = None
+    coupler_excess: float = 0.0
+    coupler_excess_at: tuple[int, int] | None = None
+    hardened_steps: int = 0
 
     @property
     def ok(self) -> bool:
@@ -73,6 +82,16 @@ def force_violation(F: np.ndarray, F_min, F_max) -> float:
     return float(max(0.0, np.max(F - F_max), np.max(np.asarray(F_min) - F)))
 
 
+def coupler_excess(forces: np.ndarray, f_min, f_max) -> tuple[float, tuple[int, int] | None]:
+    """Largest amount (N) by which a coupler force (rows: samples, columns: couplers) leaves
+    ``[f_min, f_max]``, and where (sample, coupler); ``(0, None)`` within."""
+    over = np.maximum(np.asarray(forces) - f_max, np.asarray(f_min) - np.asarray(forces))
+    if not over.size or not over.max() > 0:
+        return 0.0, None
+    k, j = np.unravel_index(int(np.argmax(over)), over.shape)
+    return float(over[k, j]), (int(k), int(j))
+
+
 def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: float = 0.0,
              grade: float = 0.0, progress=None) -> ClosedLoopRun:
     """Run ``controller.step(x)`` on ``plant`` from ``x0`` for ``t_final`` seconds.
@@ -92,7 +111,7 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
     F = np.full((steps + 1, m), np.nan)
     X[0] = x0
     status, source, iterations, times = [], [], [], []
-    recovered = softened = 0
+    recovered = softened = hardened = 0
     max_violation = 0.0
     failed, message = None, ""
     last = steps
@@ -110,6 +129,7 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
         max_violation = max(max_violation, result.violation)
         recovered += result.recovered
         softened += result.softened
+        hardened += result.hardened
         F[k] = result.F
         if k < steps:
             X[k + 1] = Ad @ X[k] + Bd @ F[k] + drift
@@ -127,6 +147,14 @@ def simulate(controller, policy, plant: Plant, x0, t_final: float, disturbance: 
     limit = policy.settings.deflection_max
     # Measured on the trajectory, not taken from the QP: what the train did, whatever produced the moves.
     excess = 0.0 if limit is None or deflection is None else float(max(0.0, np.abs(deflection).max() - limit))
-    return ClosedLoopRun(t, X, F, tuple(status), tuple(source), np.array(iterations), np.array(times),
-                         max_violation, force_violation(F, policy.F_min, policy.F_max), failed, message,
-                         deflection, recovered, fallback, softened, excess)
+    # The coupler forces of the simulated (true) plant at the samples, its own k and damping.
+    forces = X @ plant.sensor_matrix([f"coupler_force{j}" for j in range(1, plant.n_units)]).T \
+        if plant.n_units > 1 else None
+    s = policy.settings
+    c_excess, where = (0.0, None) if s.coupler_force_max is None or forces is None else \
+        coupler_excess(forces, s.coupler_force_min, s.coupler_force_max)
+    run = ClosedLoopRun(t, X, F, tuple(status), tuple(source), np.array(iterations), np.array(times),
+                        max_violation, force_violation(F, policy.F_min, policy.F_max), failed, message,
+                        deflection, recovered, fallback, softened, excess, forces, c_excess, where,
+                        hardened)
+    return run

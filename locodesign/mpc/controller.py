@@ -8,7 +8,11 @@ deflection limit that no move can meet any more (a model that was wrong
 about the coupler) is then relaxed for this step: the same QP with the limit
 soft (its exact penalty), so the controller keeps pulling the coupler back
 instead of giving up; such steps are counted as softened (at the start the
-hard limit is the user's: a start that cannot meet it stops the run).  If no solver finds
+hard limit is the user's: a start that cannot meet it stops the run).  Coupler
+force limits go the other way: soft in the QP, and a step whose answer uses a
+coupler slack solves the QP again with them hard, taking that answer where it
+is feasible (counted as hardened), so the soft limit is exactly the hard one
+whenever the hard one can be met.  If no solver finds
 a move, the step applies the *shifted plan*: the next move of the last
 accepted move sequence, clipped to the force and rate limits, for at most the
 horizon.  Only a start with no plan to fall back on, or a plan used up, stops
@@ -30,6 +34,8 @@ from .backends import check
 
 SHIFTED_PLAN = "shifted plan"
 SOFTENED = "softened limit"
+HARDENED = "coupler limits hard"
+SLACK_ACTIVE = 1e-9   # a coupler slack above this (scaled: 1 is the largest coupler force scale) tries the hard QP
 
 
 @dataclass(frozen=True)
@@ -46,6 +52,7 @@ class StepResult:
     violation: float
     recovered: bool = False
     softened: bool = False
+    hardened: bool = False
 
     @property
     def ok(self) -> bool:
@@ -72,7 +79,8 @@ class MpcController:
         self.qp = policy.qp
         self.solvers = list(solvers) if solvers is not None else policy.solver_chain()
         self._softened_solvers = policy.softened_chain()
-        for solver in self.solvers + self._softened_solvers:
+        self._hardened_solvers = policy.hardened_chain()
+        for solver in self.solvers + self._softened_solvers + self._hardened_solvers:
             solver.reset()
         self.observer = policy.new_observer()
         self.F_prev = np.zeros(self.qp.n_inputs)
@@ -95,10 +103,14 @@ class MpcController:
             infeasible = infeasible or attempt.infeasible
             checked = check(qp, attempt, theta)
             if checked.ok:
-                self._plan, self._plan_age = qp.plan @ checked.w, 0
                 status = checked.words if i == 0 else f"{checked.words} (after {'; '.join(words)})"
-                return self._apply(StepResult(checked.F, status, solver.label, iterations, seconds,
-                                              checked.violation, recovered=i > 0))
+                result = StepResult(checked.F, status, solver.label, iterations, seconds, checked.violation,
+                                    recovered=i > 0)
+                used = qp
+                if qp.coupler_slack(checked.w) > SLACK_ACTIVE:
+                    used, checked, result = self._hardened(theta, lba, uba, checked, result)
+                self._plan, self._plan_age = used.plan @ checked.w, 0
+                return self._apply(result)
             words.append(checked.words)
         if infeasible and self.policy.softened is not None and self._plan is not None:
             softened = self._softened(x, d)
@@ -114,6 +126,23 @@ class MpcController:
                               iterations, seconds, float("inf"))
         return self._apply(StepResult(self._shifted_plan(), f"{SHIFTED_PLAN} ({'; '.join(words)})", SHIFTED_PLAN,
                                       iterations, seconds, 0.0))
+
+    def _hardened(self, theta, lba, uba, checked, result):
+        """A soft answer that used a coupler slack, against the same QP with the coupler limits hard:
+        where that is feasible its answer is taken (the exact penalty's, whatever the multipliers:
+        close to infeasibility they outgrow any fixed penalty); where not, the soft answer stays.
+        Returns the QP whose answer is used, the checked answer and the step."""
+        qp = self.policy.hardened
+        g = qp.G @ theta
+        for solver in self._hardened_solvers:
+            attempt = solver.solve(theta, g, lba, uba)
+            result = replace(result, solve_time=result.solve_time + attempt.seconds,
+                             iterations=result.iterations + attempt.iterations)
+            hard = check(qp, attempt, theta)
+            if hard.ok:
+                return qp, hard, replace(result, F=hard.F, status=f"{HARDENED}: {hard.words}",
+                                         violation=hard.violation, hardened=True)
+        return self.qp, checked, result
 
     def _softened(self, x, d):
         """This step's QP with the hard deflection limit made soft: ``(StepResult or None, seconds)``."""

@@ -33,6 +33,10 @@ class MpcPolicy:
     softened : CondensedQP or None
         With a hard deflection limit: the same QP with the limit soft, the fallback of a
         step whose hard limit no move can meet.
+    hardened : CondensedQP or None
+        With coupler force limits: the same QP with them hard (without their slack), solved
+        on a step whose soft answer used a slack: where it is feasible its answer is the one
+        an exact penalty gives, whatever the multipliers.
     """
 
     backend: str
@@ -43,6 +47,7 @@ class MpcPolicy:
     observer_time_constant: float | None = None
     K_task: np.ndarray | None = None
     softened: CondensedQP | None = None
+    hardened: CondensedQP | None = None
     _compiled: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -99,6 +104,21 @@ class MpcPolicy:
             compiled = self._compiled["cvxpy"]
             return [CvxpySolver(compiled, "DAQP"), CvxpySolver(compiled, "CLARABEL")]
         raise ValueError(f"no QP solvers for backend {self.backend!r}")
+
+    def hardened_chain(self) -> list:
+        """The backend's own solver on the hardened QP (empty without coupler limits)."""
+        from .backends import CasadiSolver, CompiledCvxpy, CvxpySolver, DaqpSolver
+
+        qp = self.hardened
+        if qp is None or self.backend == "clipped-lqr":
+            return []
+        if self.backend == "daqp":
+            return [DaqpSolver(qp, warm=True)]
+        key = f"{self.backend} hardened"
+        if key not in self._compiled:
+            self._compiled[key] = CasadiSolver(qp) if self.backend == "casadi" else CompiledCvxpy(qp)
+        compiled = self._compiled[key]
+        return [compiled] if self.backend == "casadi" else [CvxpySolver(compiled, "DAQP")]
 
     def softened_chain(self) -> list:
         """Solvers of the softened QP (empty without a hard deflection limit)."""

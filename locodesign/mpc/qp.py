@@ -28,6 +28,15 @@ penalty (plus a tiny quadratic so that H is positive definite for DAQP); in a
 multi-stage problem one slack per checked step bounds every scenario's
 violation, so the penalty falls on the worst scenario and the QP stays small.
 
+In-train (coupler) force limits ``f_min_j <= k_j delta_j + c_j (v_j - v_j+1) <= f_max_j``
+(the plant's ``coupler_force<j>`` outputs, N, tension positive) are soft too, in rows
+scaled by ``1/fscale_j`` (``fscale_j = max(f_max_j, -f_min_j)``) on the checked steps
+(:func:`coupler_checked_steps`), with one slack ``s = max(fscale) s~ >= 0`` (N) that
+bounds the worst excess of every coupler, step and scenario, so the QP is never
+infeasible because of them and grows by one variable.  Its L1 penalty is exact away
+from infeasibility; where it is not, the controller's hard re-solve makes it so (see
+:func:`coupler_penalty`).
+
 Everything the state enters is affine in ``theta = [x, F_prev, 1, d_1, .., d_S]``
 (one disturbance estimate per scenario): ``g = G theta``,
 ``lba = lba0 + La theta``, ``uba = uba0 + Ua theta``.  Multi-stage (robust) MPC
@@ -37,7 +46,7 @@ stacks one such scenario per (mu, k) with the first move shared
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.linalg import solve_discrete_are
@@ -46,6 +55,9 @@ from ..model.plant import Plant, zoh
 
 SLACK_QUADRATIC = 1e-6   # relative to the L1 penalty: keeps H positive definite
 DENSE_CHECK_STEPS = 10   # multi-stage: deflection limits on every one of the first steps, then once per block
+COUPLER_DENSE_STEPS = 10  # coupler force limits on every one of the first steps of the horizon ...
+COUPLER_STRIDE = 5        # ... then on every 5th (the prediction is smooth at that scale: see coupler_checked_steps)
+COUPLER_PENALTY_RATIO = 1e4   # automatic coupler penalty per scaled slack: this times the largest diagonal of H
 
 
 @dataclass(frozen=True)
@@ -155,6 +167,17 @@ class MpcSettings:
     deflection_max: float | None = None
     deflection_penalty: float = 1e4
     deflection_soft: bool = True
+    coupler_force_max: np.ndarray | None = None
+    coupler_force_min: np.ndarray | None = None
+    coupler_penalty: float | None = None
+    move_block: int = 1
+
+    @property
+    def coupler_scale(self) -> np.ndarray | None:
+        """Per coupler, the force (N) that a scaled coupler row or slack of 1 stands for."""
+        if self.coupler_force_max is None:
+            return None
+        return np.maximum(self.coupler_force_max, -np.asarray(self.coupler_force_min))
 
     @property
     def scale(self) -> np.ndarray:
@@ -188,6 +211,25 @@ class CondensedQP:
     plan: np.ndarray | None = None   # (N m, nw): the nominal scenario's move sequence in newtons
     F_min: np.ndarray | None = None  # the force limits in newtons, exactly (scale * lbx may round past them)
     F_max: np.ndarray | None = None
+    coupler_slacks: slice | None = None       # the entry of w that is the coupler slack s~
+    coupler_rho: float | None = None          # its L1 penalty (cost per max(fscale) newtons)
+
+    def coupler_slack(self, w) -> float:
+        """The coupler slack of ``w`` (scaled: 1 is the largest coupler force scale), 0 without."""
+        if self.coupler_slacks is None:
+            return 0.0
+        return float(max(0.0, np.max(np.asarray(w)[self.coupler_slacks])))
+
+    def hardened(self) -> "CondensedQP | None":
+        """The same QP with hard coupler limits: without the coupler slacks (their columns dropped, not
+        fixed at 0: a pair of opposite bounds on one variable is degenerate for an active-set solver,
+        and CVXPY's DAQP data then came back "infeasible" where the hard QP is not); None without them."""
+        if self.coupler_slacks is None:
+            return None
+        keep = np.setdiff1d(np.arange(self.H.shape[0]), np.arange(self.H.shape[0])[self.coupler_slacks])
+        return replace(self, H=self.H[np.ix_(keep, keep)], G=self.G[keep], A=self.A[:, keep], lbx=self.lbx[keep],
+                       ubx=self.ubx[keep], plan=None if self.plan is None else self.plan[:, keep],
+                       coupler_slacks=None, coupler_rho=None)
 
     def theta(self, x, F_prev, disturbances=None) -> np.ndarray:
         parts = [np.asarray(x, dtype=float), np.asarray(F_prev, dtype=float).reshape(self.n_inputs), [1.0]]
@@ -311,20 +353,71 @@ def checked_steps(horizon: int, block: int) -> np.ndarray:
     return np.unique(np.concatenate([dense, sparse, [horizon]]))
 
 
+def coupler_checked_steps(horizon: int) -> np.ndarray:
+    """Prediction steps (1-based) whose coupler forces are limited: each of the first
+    ``COUPLER_DENSE_STEPS``, then every ``COUPLER_STRIDE``-th and the last.
+
+    The closed loop only ever applies the first move, so what it holds at the samples is
+    the limit at step 1 (checked, with its successors, every step); the later rows are
+    the look-ahead that keeps the limit reachable.  Between the sparse rows a coupler
+    force cannot swing far at 0.1 s samples (the train's chain modes are seconds long),
+    and a row every step of a 50-step horizon on 19 couplers would be 1900 rows.
+    """
+    dense = np.arange(1, min(COUPLER_DENSE_STEPS, horizon) + 1)
+    sparse = np.arange(COUPLER_DENSE_STEPS + COUPLER_STRIDE, horizon + 1, COUPLER_STRIDE)
+    return np.unique(np.concatenate([dense, sparse, [horizon]]))
+
+
+def coupler_force_rows(plant: Plant, task: Task) -> np.ndarray:
+    """The plant's ``coupler_force<j>`` outputs (N, tension positive) as rows on the task coordinates z.
+
+    ``C_f = C_z T``: a coupler force depends on deflections and velocities only, which every
+    task's coordinates hold (checked).
+    """
+    C = plant.sensor_matrix([f"coupler_force{j}" for j in range(1, plant.n_units)])
+    Cz = C @ np.linalg.pinv(task.T)
+    if not np.allclose(Cz @ task.T, C, atol=1e-9 * max(1.0, np.abs(C).max())):
+        raise ValueError("the coupler forces are not functions of the task coordinates")
+    return Cz
+
+
+def coupler_penalty(s: MpcSettings, H_moves: np.ndarray) -> float:
+    """The L1 penalty ``rho`` of the coupler slack ``s~`` (cost per ``max(fscale)`` newtons of the worst excess).
+
+    Given ``coupler_penalty`` (cost per newton): that times ``max(fscale)``.  By default
+    ``COUPLER_PENALTY_RATIO`` times the largest diagonal entry of the moves' Hessian.  The
+    penalty is exact (the soft QP's answer is the hard QP's) where ``rho`` exceeds the sum of
+    the hard QP's multipliers of the coupler rows (the slack bounds the L-infinity norm of
+    the excesses, whose dual norm is the L1 norm of the multipliers).  In scaled units a
+    multiplier is the cost of tightening a limit by its force scale, of the order of ``H``
+    times the move it takes (at most the width of the force box, 2), so the ratio leaves
+    a wide margin in the ordinary case; but near infeasibility the multipliers grow
+    without bound (1.4e6 against a default rho of 1.3e6 on one step of the 20-unit bench),
+    so no fixed penalty is exact for every state.  That is why the controller solves the
+    hard QP again on every step whose answer uses the slack
+    (:meth:`locodesign.mpc.controller.MpcController.step`): rho only matters where the
+    hard QP is infeasible, where it weighs the excess against the cost.
+    """
+    if s.coupler_penalty is not None:
+        return float(s.coupler_penalty) * float(s.coupler_scale.max())
+    return COUPLER_PENALTY_RATIO * float(np.max(np.diag(H_moves)))
+
+
 def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
                 branch_block: int = 1) -> tuple[CondensedQP, list[ScenarioPieces]]:
     """One condensed QP over scenarios that share the first move (robust horizon 1).
 
     With one scenario it is the ordinary MPC.  ``w = [u~_0, rest_1, .., rest_S, slacks]``;
     with ``branch_block > 1`` each scenario's later moves are held for that many steps
-    (move blocking), which keeps the dense QP small enough for a sample time of 0.1 s.
+    (move blocking), which keeps the dense QP small enough for a sample time of 0.1 s;
+    one scenario holds them for ``s.move_block`` steps (1: every move free).
     Force limits hold exactly either way (a held force is one of the variables).
     """
     S = len(plants)
     pieces = [scenario_qp(p, t, s, j, S) for j, (p, t) in enumerate(zip(plants, tasks))]
     m = pieces[0].Bd.shape[1]
     N = s.horizon
-    block_size = branch_block if S > 1 else 1
+    block_size = branch_block if S > 1 else s.move_block
     block = blocking_matrix(N - 1, block_size)
     expand = np.kron(block, np.eye(m))            # (N-1) m x n_rest
     n_rest = expand.shape[1]
@@ -334,7 +427,11 @@ def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
     steps = checked_steps(N, block_size)
     n_defl = pieces[0].task.deflection_rows.shape[0] if s.deflection_max is not None else 0
     n_slack = len(steps) * n_defl if s.deflection_soft else 0   # shared by the scenarios: the worst one pays
-    nw = n_moves + n_slack
+    n_couplers = plants[0].n_units - 1 if s.coupler_force_max is not None else 0
+    c_steps = coupler_checked_steps(N)
+    n_cslack = 1 if n_couplers else 0    # one slack: the worst excess of every coupler, step and scenario
+    couplers = slice(n_moves + n_slack, n_moves + n_slack + n_cslack)
+    nw = n_moves + n_slack + n_cslack
     H = np.zeros((nw, nw))
     G = np.zeros((nw, n_theta))
     rows_A, lo0, La, up0, Ua = [], [], [], [], []
@@ -377,26 +474,54 @@ def multi_stage(plants: list[Plant], tasks: list[Task], s: MpcSettings,
             dmap = Cd @ pc.L + offset
             slack = np.zeros((len(steps) * n_defl, nw))
             if s.deflection_soft:
-                slack[:, n_moves:] = -s.deflection_max * np.eye(len(steps) * n_defl)
+                slack[:, n_moves:n_moves + n_slack] = -s.deflection_max * np.eye(n_slack)
             for sign in (1.0, -1.0):
                 rows_A.append(sign * Cd @ pc.Gs @ E + slack)
                 lo0.append(np.full(len(steps) * n_defl, -np.inf))
                 La.append(np.zeros((len(steps) * n_defl, n_theta)))
                 up0.append(np.full(len(steps) * n_defl, s.deflection_max))
                 Ua.append(-sign * dmap)
+        if n_couplers:
+            # f_min <= C_f z_i <= f_max at the checked steps, in rows scaled by 1/fscale
+            Cz = coupler_force_rows(plants[j], pc.task) / s.coupler_scale[:, None]
+            nz = pc.L.shape[0] // N
+            pick = np.zeros((len(c_steps) * nz, N * nz))
+            for r, i in enumerate(c_steps):
+                pick[r * nz:(r + 1) * nz, (i - 1) * nz: i * nz] = np.eye(nz)
+            Cf = np.kron(np.eye(len(c_steps)), Cz) @ pick
+            fmap = Cf @ pc.L + np.kron(np.ones((len(c_steps), 1)), Cz @ pc.Zmap)
+            moves = Cf @ pc.Gs @ E
+            # slack s~ in units of the largest force scale: s = max(fscale) s~ newtons on every coupler
+            slack = np.zeros((len(c_steps) * n_couplers, nw))
+            slack[:, couplers] = np.tile(s.coupler_scale.max() / s.coupler_scale, len(c_steps))[:, None]
+            n_rows = len(c_steps) * n_couplers
+            upper = np.tile(s.coupler_force_max / s.coupler_scale, len(c_steps))
+            lower = np.tile(s.coupler_force_min / s.coupler_scale, len(c_steps))
+            rows_A += [moves - slack, moves + slack]
+            lo0 += [np.full(n_rows, -np.inf), lower]
+            up0 += [upper, np.full(n_rows, np.inf)]
+            La += [np.zeros((n_rows, n_theta)), -fmap]
+            Ua += [-fmap, np.zeros((n_rows, n_theta))]
+    rho_c = None
+    if n_couplers:
+        rho_c = coupler_penalty(s, H[:n_moves, :n_moves])
+        G[couplers, plants[0].n_states + m] += rho_c
+        H[couplers, couplers] += SLACK_QUADRATIC * rho_c
     if n_slack:
         rho = s.deflection_penalty * s.deflection_max   # penalty per unit of scaled slack
-        G[n_moves:, plants[0].n_states + m] += rho
-        H[n_moves:, n_moves:] += SLACK_QUADRATIC * rho * np.eye(n_slack)
+        deflections = slice(n_moves, n_moves + n_slack)
+        G[deflections, plants[0].n_states + m] += rho
+        H[deflections, deflections] += SLACK_QUADRATIC * rho * np.eye(n_slack)
     H = 0.5 * (H + H.T)
     A = np.vstack(rows_A) if rows_A else np.zeros((0, nw))
     cat = lambda parts, width: np.vstack(parts) if parts else np.zeros((0, width))
     lb_moves = np.concatenate([s.F_min / s.scale, np.tile(s.F_min / s.scale, S * (n_rest // m))])
     ub_moves = np.concatenate([s.F_max / s.scale, np.tile(s.F_max / s.scale, S * (n_rest // m))])
-    lbx = np.concatenate([lb_moves, np.zeros(n_slack)])
-    ubx = np.concatenate([ub_moves, np.full(n_slack, np.inf)])
+    lbx = np.concatenate([lb_moves, np.zeros(n_slack + n_cslack)])
+    ubx = np.concatenate([ub_moves, np.full(n_slack + n_cslack, np.inf)])
     qp = CondensedQP(H, G, A, np.concatenate(lo0) if lo0 else np.zeros(0), cat(La, n_theta),
                      np.concatenate(up0) if up0 else np.zeros(0), cat(Ua, n_theta), lbx, ubx, n_moves,
                      np.asarray(s.scale, dtype=float), m, plants[0].n_states, nd, S, plan,
-                     np.asarray(s.F_min, dtype=float), np.asarray(s.F_max, dtype=float))
+                     np.asarray(s.F_min, dtype=float), np.asarray(s.F_max, dtype=float),
+                     couplers if n_couplers else None, rho_c)
     return qp, pieces

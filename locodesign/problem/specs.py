@@ -25,7 +25,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator, model_validator
 
 from .. import limits
-from ..designs.weights import parse_poles, per_unit, weight_matrix
+from ..designs.weights import parse_poles, per_coupler, per_unit, weight_matrix
 from ..errors import ProblemError
 from ..model.plant import Plant
 from ..model.uncertainty import Box, Interval, LoadRange
@@ -610,6 +610,15 @@ class MpcSpec(DesignSpec):
     """Exact L1 penalty of the soft deflection limit, per metre of excess (in units of the cost)."""
     deflection_soft: bool = True
     """Soft (penalised) or hard deflection limit."""
+    coupler_force_max: Positive | list[Positive] | None = None
+    """In-train force limit in tension, N (> 0): one number or one per coupler; a soft limit with an exact
+    L1 penalty on the coupler force ``k_j (x_j - x_j+1) + c_j (v_j - v_j+1)``."""
+    coupler_force_min: float | list[float] | None = None
+    """In-train force limit in compression, N (below coupler_force_max): one number or one per coupler;
+    default -coupler_force_max."""
+    coupler_penalty: Positive | None = None
+    """Exact L1 penalty of the coupler force limits, in units of the cost per newton of a coupler's worst
+    predicted excess; default: 1e4 times the largest diagonal entry of the QP's Hessian per force scale."""
     Q: Matrix | None = None
     """Regulation: state weight (default I); not with v_ref."""
     R: Matrix = 1.0
@@ -630,6 +639,10 @@ class MpcSpec(DesignSpec):
     """Scenarios: the 3 x 3 grid of {low, nominal, high} mu and k, or the nominal and the 4 vertices."""
     branch_block: Annotated[int, Field(ge=1, le=100)] = 5
     """Multi-stage: each scenario's later moves are held for this many steps (move blocking)."""
+    move_block: Annotated[int, Field(ge=1, le=100)] = 1
+    """Nominal MPC: the moves after the first are held for this many steps (move blocking: a smaller QP,
+    the answer to a long train's coupler limits under a cold QP solver; 1: every move free, and the
+    unconstrained MPC is exactly the discrete LQR)."""
     design_function: ClassVar = "mpc:mpc"
 
     def check(self, plant, problem, where):
@@ -646,10 +659,51 @@ class MpcSpec(DesignSpec):
                 raise ProblemError(f"MPC regulation to rest feeds back every position, which [sensors] measured = "
                                    f"{list(problem.sensors.measured)} cannot see: measure a position (x1) or give "
                                    "the speed task (v_ref)", key=f"{where}.v_ref")
+        if self.robust and self.move_block > 1:
+            raise ProblemError("move_block is the nominal MPC's; the multi-stage MPC holds its branches' moves "
+                               "for branch_block steps", key=f"{where}.move_block")
         if self.robust and self.backend == "clipped-lqr":
             raise ProblemError("clipped LQR has no scenarios: robust = true needs a QP backend (daqp, casadi, "
                                "cvxpy)", key=f"{where}.robust")
         self._check_force_limits(plant, problem.simulation.grade, where)
+        self._check_coupler_limits(plant, problem.simulation.grade, where)
+
+    def coupler_limits(self, plant: Plant, where: str = "") -> tuple[np.ndarray, np.ndarray] | None:
+        """``(coupler_force_min, coupler_force_max)``, one entry per coupler (N), or None without limits."""
+        prefix = f"{where}." if where else ""
+        if self.coupler_force_max is None:
+            if self.coupler_force_min is not None:
+                raise ProblemError("needs coupler_force_max (the tension limit) beside it",
+                                   key=f"{prefix}coupler_force_min")
+            return None
+        n = plant.n_units - 1
+        if n < 1:
+            raise ProblemError("the plant has one unit and no coupler to limit", key=f"{prefix}coupler_force_max")
+        f_max = per_coupler(self.coupler_force_max, n, f"{prefix}coupler_force_max")
+        f_min = -f_max if self.coupler_force_min is None else per_coupler(self.coupler_force_min, n,
+                                                                           f"{prefix}coupler_force_min")
+        if np.any(f_min >= f_max):
+            raise ProblemError(f"must be below coupler_force_max on every coupler, got {f_min.tolist()} vs "
+                               f"{f_max.tolist()}", key=f"{prefix}coupler_force_min")
+        return f_min, f_max
+
+    def _check_coupler_limits(self, plant: Plant, grade: float, where: str) -> None:
+        """Limits per coupler, and (speed task) a cruise the couplers can carry on the nominal plant."""
+        limits_ = self.coupler_limits(plant, where)
+        if limits_ is None or self.v_ref is None:
+            return
+        from ..mpc.qp import speed_task
+
+        task = speed_task(plant, self.v_ref, weight_matrix(self.R, plant.n_inputs, f"{where}.R", positive=True))
+        d = -np.asarray(plant.masses) * plant.g * grade          # the grade, as the observer will see it
+        cruise = np.asarray(plant.stiffness) * task.z_ss(d)[: plant.n_units - 1]
+        f_min, f_max = limits_
+        bad = np.flatnonzero((cruise > f_max) | (cruise < f_min))
+        if bad.size:
+            j = int(bad[0])
+            raise ProblemError(f"coupler {j + 1} carries {cruise[j]:.4g} N at v_ref = {self.v_ref} m/s"
+                               + (f" on the grade {grade:g}" if grade else "") + f", outside its limits "
+                               f"[{f_min[j]:.4g}, {f_max[j]:.4g}] N", key=f"{where}.coupler_force_max")
 
     def _check_force_limits(self, plant: Plant, grade: float, where: str) -> None:
         """Limits per powered unit, and a speed the limits can hold on the nominal plant."""
