@@ -91,7 +91,9 @@ def mpc(plant: Plant, spec, box=None) -> Design:
         params = scenario_parameters(plant, box, spec.scenarios)
     else:
         params = [(plant.mu, plant.k)]
-    plants = [plant.with_parameters(mu=m, k=k) for m, k in params]
+    # The nominal scenario is the plant itself: with_parameters(k=...) gives every coupler one k (the
+    # box's convention), which would flatten a train's own stiffnesses.
+    plants = [plant] + [plant.with_parameters(mu=m, k=k) for m, k in params[1:]]
     tasks = [regulation_task(p) if spec.v_ref is None else speed_task(p, spec.v_ref, settings.R) for p in plants]
     try:
         qp, pieces = multi_stage(plants, tasks, settings, spec.branch_block)
