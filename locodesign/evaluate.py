@@ -43,6 +43,7 @@ from .analysis.metrics import impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
 from .analysis.simulate import propagate, quadratic_integrals, settling_time
 from .model.plant import Plant
+from .mpc.closed_loop import LIMIT_TOL
 
 
 @dataclass(frozen=True)
@@ -160,10 +161,15 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     modal = design.modal_table(plant)
     status, message, task, timings = design.status, "", (), {}
     if design.controller is not None:
-        responses, metrics, timings, (missed, limited), task = _simulated_responses(design, plant, x0, t_final,
-                                                                                    band, grade, box, progress)
+        responses, metrics, timings, (missed, limited), task, metrics_where = _simulated_responses(
+            design, plant, x0, t_final, band, grade, box, progress)
         if missed:
             status, message = "missed", "speed task missed: " + "; ".join(missed)
+        exceeded = metrics.get("coupler_excess", 0.0)
+        if exceeded > LIMIT_TOL:   # a promise the design makes, like the speed task: not ok when broken
+            status = "limit exceeded"
+            message = "; ".join(filter(None, [f"coupler limit exceeded by {exceeded:.3g} N "
+                                              f"({metrics_where.get('coupler_excess', '')})", message]))
         if limited:   # no controller within the limits could have: said, but not held against the design
             message = "; ".join(filter(None, [message, "the limits cannot do the speed task " + "; ".join(limited)]))
     else:
@@ -292,8 +298,9 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=
     which is also run at every vertex of ``box``.  Every run climbs ``grade``.
     Metrics come from the impulse (regulation) or from the task run (speed).
 
-    Returns ``(responses, metrics, timings, (missed, limited), task results)``: where the
-    speed task was missed although the limits allow it, and where the limits do not.
+    Returns ``(responses, metrics, timings, (missed, limited), task results, where)``: where the
+    speed task was missed although the limits allow it, and where the limits do not; ``where``
+    says in words where a limit metric took its worst value (run, time, coupler).
     """
     policy = design.controller
     steps = int(round(t_final / policy.dt)) + 1
@@ -359,10 +366,17 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=
     metrics["softened_steps"] = float(sum(run.softened_steps for run in runs.values()))
     if policy.settings.deflection_max is not None:
         metrics["deflection_excess"] = max(run.deflection_excess for run in runs.values())
+    where = {}
+    if policy.settings.coupler_force_max is not None:
+        name, worst = max(runs.items(), key=lambda item: item[1].coupler_excess)
+        metrics["coupler_excess"] = worst.coupler_excess
+        if worst.coupler_excess_at is not None:
+            k, j = worst.coupler_excess_at
+            where["coupler_excess"] = f"coupler {j + 1}, t = {worst.t[k]:g} s, {name} run"
     metrics["max_constraint_violation"] = max(run.max_violation for run in runs.values())
     times = np.concatenate([run.solve_time for run in runs.values()])
     timings = {"median_step_s": float(np.median(times)), "max_step_s": float(times.max())}
-    return responses, metrics, timings, (missed, limited), task_details
+    return responses, metrics, timings, (missed, limited), task_details, where
 
 
 @dataclass(frozen=True)
@@ -417,7 +431,7 @@ def _holdable_speed(pull: float, mass: float, mu: float, g: float, grade: float)
 
 
 def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: float,
-                     deflection_max: float | None, F_min=None) -> tuple[float, float, str]:
+                     deflection_max: float | None, F_min=None, coupler_limits=None) -> tuple[float, float, str]:
     """The shortest time in which any controller within the limits can bring the train from rest
     into the band around ``v_ref``, the highest speed the limits can hold, and which limit sets them.
 
@@ -425,7 +439,8 @@ def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: floa
     a deflection limit, for every coupler j the units ahead of it and the units behind it, each
     driven by its own powered units' traction plus at most ``k_j deflection_max`` through the
     coupler (in tension for the block behind, in compression for the block ahead; coupler
-    damping neglected).  Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
+    damping neglected), and with coupler force limits ``coupler_limits = (f_min, f_max)`` (N,
+    one per coupler) at most ``f_max_j`` in tension and ``-f_min_j`` in compression.  Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
     A negative ``v_ref`` is the same with the braking limits ``-F_min``.
 
     Returns
@@ -454,20 +469,31 @@ def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: floa
     reason = (f"the force limit cannot hold v_ref = {v_ref:g} m/s: the resistance there is {need:.4g} N, the "
               f"limit {pull:.4g} N" if need > pull else
               f"the force limit ({pull:.4g} N) needs {time:.4g} s to bring the train into the band")
-    if deflection_max is not None:
+    if deflection_max is not None or coupler_limits is not None:
         for j, k in enumerate(plant.stiffness):
             for block, where in ((slice(j + 1, None), "behind"), (slice(0, j + 1), "ahead of")):
+                # What coupler j can pass on to this block in the direction of travel: tension pulls the
+                # units behind it, compression pushes the units ahead of it.
+                through = []
+                if deflection_max is not None:
+                    through.append((k * deflection_max, f"k = {k:g} N/m, deflection_max = {deflection_max:g} m"))
+                if coupler_limits is not None:
+                    f_min, f_max = (np.asarray(f, dtype=float)[j] for f in coupler_limits)
+                    pulls_behind = (direction > 0) == (where == "behind")
+                    cap = f_max if pulls_behind else -f_min
+                    through.append((float(cap), f"its {'tension' if cap == f_max else 'compression'} limit "
+                                                f"{abs(cap):g} N"))
+                cap, words = min(through)
                 mass = float(masses[block].sum())
                 own = float(traction[block].sum())
-                drive = own + k * deflection_max
+                drive = own + cap
                 t_block = _time_to_speed(drive, mass, mu_g, plant.g * mass * slope, v_target)
                 best = min(best, _holdable_speed(drive, mass, plant.mu, plant.g, slope))
                 if t_block > time:
                     hold = plant.g * mass * (plant.mu * speed + slope)
                     time = t_block
-                    reason = (f"the units {where} coupler {j + 1} (k = {k:g} N/m, deflection_max = "
-                              f"{deflection_max:g} m) get at most {drive:.4g} N ({own:.4g} N of their own traction "
-                              f"and {k * deflection_max:.4g} N through the coupler), " + (
+                    reason = (f"the units {where} coupler {j + 1} ({words}) get at most {drive:.4g} N "
+                              f"({own:.4g} N of their own traction and {cap:.4g} N through the coupler), " + (
                                   f"less than the {hold:.4g} N that hold them at v_ref" if not np.isfinite(t_block)
                                   else f"which bring them into the band in no less than {t_block:.4g} s"))
     return time, best, reason
@@ -479,8 +505,10 @@ def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> S
     v_ref = policy.v_ref
     v1 = run.x[:, 1]
     t_band = settling_time(run.t, v1, v_ref, band)
-    fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade,
-                                             policy.settings.deflection_max, policy.F_min)
+    s = policy.settings
+    couplers = None if s.coupler_force_max is None else (s.coupler_force_min, s.coupler_force_max)
+    fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade, s.deflection_max,
+                                             policy.F_min, couplers)
     met = bool(np.isfinite(t_band))
     feasible = fastest < run.t[-1] or met     # a run that met the task proves it feasible
     if feasible:

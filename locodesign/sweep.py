@@ -26,6 +26,7 @@ from . import limits
 from .errors import ProblemError, clip, numerical_errors
 from .analysis.modal import rigid_tolerance
 from .model.region import REGION_TOL, Region
+from .mpc.closed_loop import LIMIT_TOL   # N, m: one tolerance for every limit held on a trajectory
 from .notebook import dataframe, html_table
 from .threads import one_blas_thread
 
@@ -346,7 +347,8 @@ def _mpc_runs(problem, design, plants) -> tuple[dict, list]:
     """The closed-loop metrics of an MPC design on each plant (its evaluation's runs)."""
     from .evaluate import evaluate
 
-    names = MPC_METRICS + (SPEED_METRICS if design.controller.v_ref is not None else ()) + ("deflection_excess",)
+    names = MPC_METRICS + (SPEED_METRICS if design.controller.v_ref is not None else ()) + ("deflection_excess",
+                                                                                          "coupler_excess")
     extra = {m: np.full(len(plants), np.nan) for m in names}
     failures = []
     sim = problem.simulation
@@ -364,16 +366,15 @@ def _mpc_runs(problem, design, plants) -> tuple[dict, list]:
     return extra, failures
 
 
-LIMIT_TOL = 1e-6   # N, m: a closed-loop run holds a limit when it exceeds it by no more
 
 
 def train_met(metrics: dict) -> np.ndarray:
     """Per sampled train, 1 where the design meets what it promises: its poles in its region (or
-    stable without one), and for MPC also every force limit held, the deflection limit held and the
-    speed task met where the limits allow it; 0 where not, NaN where the evaluation failed."""
+    stable without one), and for MPC also every force limit held, the deflection and coupler force
+    limits held and the speed task met where the limits allow it; 0 where not, NaN where the evaluation failed."""
     met = np.asarray(metrics["in_region"], dtype=float) == 1.0
     for key, ok in (("max_force_violation", lambda v: v <= LIMIT_TOL), ("deflection_excess", lambda v: v <= LIMIT_TOL),
-                    ("task_met", None)):
+                    ("coupler_excess", lambda v: v <= LIMIT_TOL), ("task_met", None)):
         if key not in metrics:
             continue
         v = np.asarray(metrics[key], dtype=float)

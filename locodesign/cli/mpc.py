@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from ..errors import ProblemError
+from ..mpc.closed_loop import LIMIT_TOL
 from ..report.results import jsonable
 from ..report.text import console_text
 
@@ -68,6 +69,10 @@ def run_mpc_command(args, problem, console) -> int:
     if policy.settings.deflection_max is not None:
         rows.append(("deflection limit exceeded by (m), on the trajectory",
                      "none" if run.deflection_excess == 0 else f"{run.deflection_excess:.4g}"))
+    if policy.settings.coupler_force_max is not None:
+        rows.append(("coupler force limit exceeded by (N), on the trajectory",
+                     "none" if run.coupler_excess == 0 else f"{run.coupler_excess:.4g}"))
+        rows.append(("steps solved again with the coupler limits hard", f"{run.hardened_steps}"))
     if len(times):
         rows.append(("solve time median / max (ms)", f"{np.median(times):.4g} / {times.max():.4g}"))
     counted = run.iterations[applied]
@@ -90,6 +95,12 @@ def run_mpc_command(args, problem, console) -> int:
         console.print(label + console_text(task.describe()))
     if not run.ok:
         console.print(f"[bold red]stopped[/]: {run.message}")
+    coupler_exceeded = run.coupler_excess > LIMIT_TOL
+    coupler_words = ""
+    if coupler_exceeded:
+        k, j = run.coupler_excess_at
+        coupler_words = f"coupler limit exceeded by {run.coupler_excess:.3g} N (coupler {j + 1}, t = {run.t[k]:g} s)"
+        console.print(f"[bold red]limit exceeded[/]: {coupler_words}")
 
     if args.json_file:
         F = run.F[:, 0] if plant.n_inputs == 1 else run.F
@@ -98,8 +109,10 @@ def run_mpc_command(args, problem, console) -> int:
                 "solve_time": run.solve_time, "max_violation": run.force_violation,
                 "max_constraint_violation_scaled": run.max_violation, "recovered_steps": run.recovered_steps,
                 "fallback_steps": run.fallback_steps, "softened_steps": run.softened_steps,
-                "deflection_excess": run.deflection_excess, "failed_step": run.failed_step,
-                "message": run.message or ("" if task is None or task.met else task.describe()),
+                "deflection_excess": run.deflection_excess, "coupler_excess": run.coupler_excess,
+                "hardened_steps": run.hardened_steps, "failed_step": run.failed_step,
+                "message": "; ".join(filter(None, [run.message, coupler_words,
+                                                   "" if task is None or task.met else task.describe()])),
                 "task": None if task is None else task.as_dict(),
                 "F_min": policy.F_min, "F_max": policy.F_max,
                 "plant": {"mu": plant.mu, "k": plant.k, "grade": sim.grade}}
@@ -107,4 +120,4 @@ def run_mpc_command(args, problem, console) -> int:
 
         write_file(args.json_file, json.dumps(jsonable(data), allow_nan=False) + "\n", "--json")
         console.print(f"wrote {console_text(args.json_file)}")
-    return 0 if run.ok and not task_missed else 1
+    return 0 if run.ok and not task_missed and not coupler_exceeded else 1

@@ -18,6 +18,8 @@ import numpy as np
 
 from ..model.plant import Plant, zoh
 
+LIMIT_TOL = 1e-6   # N, m: a closed-loop run holds a limit when it exceeds it by no more
+
 
 @dataclass(frozen=True)
 class ClosedLoopRun:

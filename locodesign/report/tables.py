@@ -32,6 +32,7 @@ METRIC_LABELS = {
     "fallback_steps": ("MPC steps on the shifted plan", ""),
     "softened_steps": ("MPC steps with the hard deflection limit softened", ""),
     "deflection_excess": ("deflection limit exceeded by", "m"),
+    "coupler_excess": ("coupler force limit exceeded by", "N"),
     "task_met": ("speed task met (1 = yes)", ""),
     "time_to_band": ("speed task: time to the band", "s"),
     "final_speed_error": ("speed task: final v1 - v_ref", "m/s"),

@@ -44,7 +44,8 @@ SHORT = {"spectral_abscissa": "max Re s", "min_damping": "min zeta", "settling_t
          "settling_time_deflection": "Ts defl s", "peak_deflection": "defl m", "peak_force": "F N",
          "control_energy": "F^2 dt", "gain_margin_db": "GM dB", "phase_margin_deg": "PM deg",
          "rigid_body_modes": "rigid", "max_force_violation": "F over N", "recovered_steps": "recov",
-         "fallback_steps": "plan", "task_met": "task", "time_to_band": "T band s"}
+         "fallback_steps": "plan", "coupler_excess": "coupler over N", "task_met": "task",
+         "time_to_band": "T band s"}
 
 
 def print_comparison(console, result) -> None:
