@@ -239,3 +239,19 @@ def test_a_plant_without_couplers_has_no_coupler_limit(tmp_path, capsys):
     assert main(["eig", str(path)]) == 2
     line = capsys.readouterr().err.strip()
     assert str(path) in line and "design[0].coupler_force_max" in line and "no coupler" in line
+
+
+def test_the_speed_task_bound_knows_what_a_coupler_limit_passes_on():
+    # The paper's train with the coupler limited to 0.75 N in tension: the car (25 kg) is pulled by at
+    # most 0.75 N against mu M g v, so (as a block) v(t) = a/b (1 - exp(-b t)), a = 0.75/25, b = mu g,
+    # and the time to 98 % of v_ref = 1 m/s is -ln(1 - b 0.98/a)/b; the same as 0.3 m on a 2.5 N/m coupler.
+    from locodesign.evaluate import speed_task_bound
+
+    p = ld.Plant.paper()
+    time, best, reason = speed_task_bound(p, [5.0], 1.0, 0.02, 0.0, None, coupler_limits=([-0.75], [0.75]))
+    a, b = 0.75 / 25.0, 0.002 * 9.8
+    assert time == pytest.approx(-np.log(1 - b * 0.98 / a) / b, rel=1e-12)
+    assert best == pytest.approx(0.75 / (9.8 * 25.0) / 0.002, rel=1e-12)
+    assert "behind coupler 1 (its tension limit 0.75 N)" in reason
+    same, _, _ = speed_task_bound(p.with_parameters(k=2.5), [5.0], 1.0, 0.02, 0.0, 0.3)
+    assert same == pytest.approx(time, rel=1e-12)

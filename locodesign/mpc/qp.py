@@ -360,8 +360,11 @@ def coupler_checked_steps(horizon: int) -> np.ndarray:
     The closed loop only ever applies the first move, so what it holds at the samples is
     the limit at step 1 (checked, with its successors, every step); the later rows are
     the look-ahead that keeps the limit reachable.  Between the sparse rows a coupler
-    force cannot swing far at 0.1 s samples (the train's chain modes are seconds long),
-    and a row every step of a 50-step horizon on 19 couplers would be 1900 rows.
+    force moves little at 0.1 s samples where the chain modes are seconds long (the
+    paper's units: k = 5 N/m, tens of kg; a stiff real draft gear is faster), and a row
+    every step of a 50-step horizon on 19 couplers would be 1900 rows.  The price:
+    a plan may ride over the limit between the sparse rows and find it out of reach when
+    they come close (docs/performance.md); the closed loop measures and reports that.
     """
     dense = np.arange(1, min(COUPLER_DENSE_STEPS, horizon) + 1)
     sparse = np.arange(COUPLER_DENSE_STEPS + COUPLER_STRIDE, horizon + 1, COUPLER_STRIDE)
