@@ -10,6 +10,7 @@ import pytest
 import locodesign as ld
 from locodesign.cli import main
 from locodesign.mpc.closed_loop import LIMIT_TOL
+from locodesign.mpc.qp import coupler_checked_steps
 from locodesign.problem import MpcSpec
 
 # Two trains with two powered units each: the paper's pair, both pulling (the car's own traction is
@@ -255,3 +256,33 @@ def test_the_speed_task_bound_knows_what_a_coupler_limit_passes_on():
     assert "behind coupler 1 (its tension limit 0.75 N)" in reason
     same, _, _ = speed_task_bound(p.with_parameters(k=2.5), [5.0], 1.0, 0.02, 0.0, 0.3)
     assert same == pytest.approx(time, rel=1e-12)
+
+
+def test_move_blocking_keeps_the_limits_with_a_smaller_qp():
+    # move_block = 5: the first move and ceil(49 / 5) = 10 held blocks per powered unit, one coupler slack.
+    train = "5 units"
+    plant = TRAINS[train]["plant"]
+    design = ld.run_design(plant, spec(train, "casadi", move_block=5))
+    assert design.status == "ok" and design.controller.qp.H.shape == (2 * (1 + 10) + 1,) * 2
+    # The unconstrained blocked MPC is not the LQR any more: the gain check is informative, not passed.
+    assert design.certificate.checks["gain_vs_dlqr"] > 1e-3 and design.certificate.passed
+    run = design.controller.simulate(plant, np.zeros(plant.n_states), T_FINAL)
+    assert run.ok and run.coupler_excess <= LIMIT_TOL
+    assert np.abs(coupler_forces(plant, run.x)).max() == pytest.approx(TRAINS[train]["limit"], abs=1e-6)
+
+
+@pytest.mark.slow
+def test_multi_stage_mpc_takes_the_coupler_limits_on_every_scenario():
+    train = "5 units"
+    plant = TRAINS[train]["plant"]
+    box = ld.Box.from_bounds((0.001, 0.01), (2.5, 10.0))
+    design = ld.run_design(plant, spec(train, "daqp", robust=True, scenarios="vertices"), box)
+    assert design.status == "ok"
+    qp = design.controller.qp
+    n_rows = 2 * 4 * len(coupler_checked_steps(50))
+    assert qp.A.shape[0] == 5 * n_rows and qp.coupler_slacks.stop - qp.coupler_slacks.start == 1
+    run = design.controller.simulate(plant, np.zeros(plant.n_states), T_FINAL)
+    assert run.ok and run.coupler_excess <= LIMIT_TOL
+    # At a soft vertex too (k = 2.5 on every coupler: the model's branch for it).
+    soft = plant.with_parameters(mu=0.001, k=2.5)
+    assert design.controller.simulate(soft, np.zeros(plant.n_states), T_FINAL).coupler_excess <= LIMIT_TOL
