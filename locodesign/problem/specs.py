@@ -617,8 +617,10 @@ class MpcSpec(DesignSpec):
     """In-train force limit in compression, N (below coupler_force_max): one number or one per coupler;
     default -coupler_force_max."""
     coupler_penalty: Positive | None = None
-    """Exact L1 penalty of the coupler force limits, in units of the cost per newton of a coupler's worst
-    predicted excess; default: 1e4 times the largest diagonal entry of the QP's Hessian per force scale."""
+    """L1 penalty of the coupler force limits, in units of the cost per newton of the worst predicted excess
+    (over every coupler, step and scenario); default: 1e4 times the largest diagonal entry of the QP's
+    Hessian, per largest coupler force limit.  Where the hard limits can be met the answer is theirs
+    whatever the penalty (docs/designs.md)."""
     Q: Matrix | None = None
     """Regulation: state weight (default I); not with v_ref."""
     R: Matrix = 1.0
@@ -703,7 +705,8 @@ class MpcSpec(DesignSpec):
             j = int(bad[0])
             raise ProblemError(f"coupler {j + 1} carries {cruise[j]:.4g} N at v_ref = {self.v_ref} m/s"
                                + (f" on the grade {grade:g}" if grade else "") + f", outside its limits "
-                               f"[{f_min[j]:.4g}, {f_max[j]:.4g}] N", key=f"{where}.coupler_force_max")
+                               f"[{f_min[j]:.4g}, {f_max[j]:.4g}] N",
+                               key=f"{where}.coupler_force_max" if cruise[j] > f_max[j] else f"{where}.coupler_force_min")
 
     def _check_force_limits(self, plant: Plant, grade: float, where: str) -> None:
         """Limits per powered unit, and a speed the limits can hold on the nominal plant."""
