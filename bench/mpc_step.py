@@ -56,7 +56,7 @@ def raw_daqp(policy, result) -> float:
     controller = policy.new_controller()      # replays the observer along the run
     times = []
     for k, x in enumerate(result.x):
-        d = None if controller.observer is None else controller.observer.update(x)
+        d = None if controller.observer is None else controller.observer.update(x)[1]   # (state, estimates)
         theta = qp.theta(x, result.F[k - 1] if k else np.zeros(1), d)
         lba, uba = qp.bounds(theta)
         upper, lower = _daqp_bounds(qp, lba, uba)
