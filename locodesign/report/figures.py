@@ -173,6 +173,14 @@ def per_design_figure(evaluations, kind: str, path, title: str) -> Path | None:
 RUN_TITLES = {"impulse": "unit force impulse on the engine", "initial": "speed task from rest"}
 
 
+def _coupler_limits(ev):
+    """``(min, max)`` coupler forces an MPC design keeps (N, per coupler), or None."""
+    settings = getattr(getattr(ev.design, "controller", None), "settings", None)
+    if settings is None or getattr(settings, "coupler_force_max", None) is None:
+        return None
+    return settings.coupler_force_min, settings.coupler_force_max
+
+
 def draw_coupler_forces(evaluations):
     """Peak tension (above 0) and compression (below 0) of every coupler, along the train: one
     panel per run the metrics come from, one colour per design, a design's coupler limits dashed.
@@ -192,15 +200,14 @@ def draw_coupler_forces(evaluations):
             style = dict(color=palette[ev.name], marker="." if len(j) > 30 else "o", ms=4, lw=1.2)
             ax.plot(j, _shown(cf.max), label=label(ev), **style)
             ax.plot(j, _shown(cf.min), **style)
-            limits = getattr(getattr(ev.design, "controller", None), "coupler_limits", None)
+            limits = _coupler_limits(ev)
             if limits is not None:
                 for bound in limits:
                     ax.plot(j, np.broadcast_to(bound, j.shape), color=palette[ev.name], lw=0.9, ls="--")
         ax.axhline(0, color="k", lw=0.5)
         ax.set_ylabel("coupler force (N)\ntension > 0 > compression")
-        ax.set_title(RUN_TITLES.get(run, run) + (" (limits dashed)" if any(
-            getattr(getattr(ev.design, "controller", None), "coupler_limits", None) is not None for ev in rows)
-            else ""))
+        ax.set_title(RUN_TITLES.get(run, run) + (" (limits dashed)" if any(_coupler_limits(ev) is not None
+                                                                           for ev in rows) else ""))
         ax.grid(True, alpha=0.3)
         ax.xaxis.get_major_locator().set_params(integer=True)
         _legend_outside(ax)
