@@ -8,7 +8,7 @@ and 100 t (loaded) alternating, couplers of 5 MN/m with 50 kN s/m of damping.
   on the same A, B, Q, R (target: no slower);
 - ``evaluate_N100_s``: the common evaluator on that design (responses, metrics, every coupler's
   extremes, Bode and root locus); ``modal_N100_s`` the modal table; ``place_N100_s`` pole
-  placement with two inputs (200 poles);
+  placement with two inputs (200 poles: its status says whether the poles were reached);
 - ``sweep_N10_1e5_s``: the eigenvalue sweep (spectral abscissa, damping, region) of LQR on a
   10-unit train over 317 x 316 = 100,172 points of the box, in one process (target: <= 2 s);
 - ``lmi_robust_N20_s`` / ``lmi_robust_N20_status`` and ``mpc_N20_step_s`` /
@@ -84,7 +84,7 @@ def lqr_n100(repeat: int = 5) -> dict:
             "evaluate_N100_s": evaluate, "modal_N100_s": modal}
 
 
-def place_n100(repeat: int = 3) -> dict:
+def place_n100() -> dict:
     """Pole placement with both locomotives' forces on the 100-unit train: the LQR's poles
     moved 10 % further left (a requested set that is reachable)."""
     problem = _problem(100, [{"name": "lqr", "method": "lqr", "R": 1e-6}])
@@ -93,10 +93,12 @@ def place_n100(repeat: int = 3) -> dict:
     poles = np.linalg.eigvals(plant.A - plant.B @ lqr.K) * 1.1
     text = [f"{p.real:.17g}{p.imag:+.17g}j" if abs(p.imag) > 0 else float(p.real) for p in poles]
     spec = _problem(100, [{"name": "place", "method": "place", "poles": text}]).design_spec("place")
-    design = ld.run_design(plant, spec, problem.box)
-    with threadpool_limits(1, user_api="blas"):
-        seconds = median_time(lambda: ld.run_design(plant, spec, problem.box), repeat)
+    with threadpool_limits(1, user_api="blas"):   # one run: a minute (two Tits-Yang sweeps of O(n^4))
+        start = time.perf_counter()
+        design = ld.run_design(plant, spec, problem.box)
+        seconds = time.perf_counter() - start
     return {"place_N100_s": seconds, "place_N100_status": design.status,
+            "place_N100_pole_error": design.details.get("relative_pole_error"),
             "place_N100_certificate": bool(design.certificate.passed) if design.certificate else None}
 
 

@@ -14,6 +14,7 @@ reached is reported.
 from __future__ import annotations
 
 import time
+import warnings
 
 import numpy as np
 
@@ -135,7 +136,9 @@ def place(plant: Plant, spec, box=None) -> Design:
 
     requested = parse_poles(spec.poles, plant.n_states, plant.n_inputs, "poles")
     start = time.perf_counter()
-    result = place_poles(plant.A, plant.B, requested, method="YT", rtol=1e-10, maxiter=100)
+    with warnings.catch_warnings():   # a YT that stops short is said in the solver status, not on stderr
+        warnings.simplefilter("ignore", UserWarning)
+        result = place_poles(plant.A, plant.B, requested, method="YT", rtol=1e-10, maxiter=yt_iterations(plant.n_states))
     elapsed = time.perf_counter() - start
     K = result.gain_matrix
     achieved = np.linalg.eigvals(plant.A - plant.B @ K)
@@ -147,5 +150,15 @@ def place(plant: Plant, spec, box=None) -> Design:
                        "numpy eigvals of A - BK matched to the requested poles")
     solver = SolverInfo("scipy.signal.place_poles (YT)", "converged" if result.rtol <= 1e-10 or plant.n_inputs == 1
                         else f"rtol {result.rtol:.2g}", int(result.nb_iter), elapsed)
+    message = "" if cert.passed else (
+        f"the achieved poles differ from the requested by {error:.2g} (relative, > 1e-8): placing "
+        f"{plant.n_states} poles with {plant.n_inputs} input(s) is too ill-conditioned here (eigenvector "
+        f"condition {details['eigenvector_condition']:.2g}); lqr or an LMI region design places a region instead")
     return Design(name=spec.name, method=spec.method, plant=plant, K=K, solver=solver, certificate=cert,
-                  details=details)
+                  details=details, status="ok" if cert.passed else "failed", message=message)
+
+
+def yt_iterations(n_states: int) -> int:
+    """Tits-Yang sweeps: 100 up to 40 states; one sweep costs O(n^4) (60 s for 200 states), so a
+    larger model gets a bounded few, and its achieved poles are checked all the same."""
+    return 100 if n_states <= 40 else 2

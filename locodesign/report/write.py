@@ -26,8 +26,10 @@ FIGURES = {
 
 def draw_figures(result, out: Path) -> list[Path]:
     """Draw the report's figures into ``out``; the files written (a figure with nothing to draw,
-    one row per ok design, is left out)."""
-    evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.status == "ok"]
+    one row per design that ran, is left out)."""
+    # Every design that ran is drawn, also one that missed its task or exceeded a limit: the
+    # figure is where a reader sees by how much (the status says that it did).
+    evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.responses]
     drawn = [
         figures.response_figure(evaluations, "impulse", out / "impulse.png",
                                 "Impulse response: unit force impulse on the engine"),
