@@ -181,11 +181,21 @@ def modal_metrics_points(plant, K, mus, ks, region=None, dt=None, grid_shape=Non
     if dt is None:
         BK = plant.B @ K
         roots = np.empty((len(mus), plant.n_states), dtype=complex)
-        # In blocks of about 8 MB of matrices: 10^5 points of a 10-unit train are 320 MB at once.
+        # In blocks of about 8 MB of matrices (10^5 points of a 10-unit train are 320 MB at once),
+        # on every core: numpy's eigvals releases the GIL, and each matrix's eigenvalues are
+        # computed alone, so the numbers do not depend on the blocks or the threads.
         block = max(1, EIG_BLOCK_VALUES // plant.n_states ** 2)
-        for start in range(0, len(mus), block):
-            stop = min(start + block, len(mus))
-            roots[start:stop] = np.linalg.eigvals(plant.A_at(mus[start:stop], ks[start:stop]) - BK)
+        spans = [(a, min(a + block, len(mus))) for a in range(0, len(mus), block)]
+
+        def fill(span):
+            a, b = span
+            roots[a:b] = np.linalg.eigvals(plant.A_at(mus[a:b], ks[a:b]) - BK)
+
+        if len(spans) > 1:
+            with ThreadPoolExecutor(min(len(spans), os.cpu_count() or 1)) as pool:
+                list(pool.map(fill, spans))
+        else:
+            fill(spans[0])
     else:
         from scipy.linalg import expm
 
