@@ -249,15 +249,15 @@ def test_the_report_draws_the_coupler_forces_along_the_train(tmp_path):
 
 
 def test_place_that_cannot_reach_its_poles_says_so():
-    """60 poles from two locomotives: YT's gain misses the requested set by far more than 1e-8
-    (the poles of an LQR loop, 10 % further left; eigenvector condition about 1e11)."""
+    """60 poles from two locomotives: YT's gain misses the requested set by far more than any
+    rounding floor (the poles of an LQR loop, 50 % further left: about 15 %)."""
     plant = {"units": [{"count": 1, "mass": 120e3, "powered": True}, {"count": 14, "mass": [25e3, 100e3]},
                        {"count": 1, "mass": 120e3, "powered": True}, {"count": 14, "mass": [100e3, 25e3]}],
              "k": 5e6, "coupler_damping": 5e4, "mu": 0.002, "g": 9.8}
     problem = problem_from_dict({"plant": plant, "design": [{"name": "lqr", "method": "lqr", "R": 1e-6}]})
     lqr = ld.run_design(problem.plant, problem.design_spec("lqr"), problem.box)
     A, B = problem.plant.A, problem.plant.B
-    wanted = np.linalg.eigvals(A - B @ lqr.K) * 1.1
+    wanted = np.linalg.eigvals(A - B @ lqr.K) * 1.5
     text = [f"{p.real:.17g}{p.imag:+.17g}j" if p.imag else float(p.real) for p in wanted]
     spec = problem_from_dict({"plant": plant, "design": [{"name": "p", "method": "place", "poles": text}]}).design_spec("p")
     design = ld.run_design(problem.plant, spec, problem.box)
@@ -265,5 +265,5 @@ def test_place_that_cannot_reach_its_poles_says_so():
     # Independent: each requested pole's distance to the nearest achieved one, relative to its size.
     achieved = np.linalg.eigvals(A - B @ design.K)
     worst = max(np.abs(achieved - p).min() / abs(p) for p in wanted)
-    assert worst > 1e-7 and not design.certificate.passed
+    assert worst > 1e-3 and not design.certificate.passed and design.certificate.tolerance <= 1e-6
     assert ld.evaluate(design).status == "failed"

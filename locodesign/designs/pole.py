@@ -146,16 +146,26 @@ def place(plant: Plant, spec, box=None) -> Design:
     _, V = np.linalg.eig(plant.A - plant.B @ K)
     details = {"requested_poles": requested, "achieved_poles": match_poles(requested, achieved),
                "relative_pole_error": error, "eigenvector_condition": float(np.linalg.cond(V))}
-    cert = Certificate("eigenvalues", bool(error <= 1e-8), {"relative_pole_error": error}, 1e-8,
-                       "numpy eigvals of A - BK matched to the requested poles")
+    tol = pole_tolerance(details["eigenvector_condition"])
+    cert = Certificate("eigenvalues", bool(error <= tol), {"relative_pole_error": error}, tol,
+                       "numpy eigvals of A - BK matched to the requested poles; the tolerance is 1e-8, or the "
+                       "rounding floor 10 cond(V) eps of the eigenvectors' conditioning where that is larger, "
+                       "at most 1e-6")
     solver = SolverInfo("scipy.signal.place_poles (YT)", "converged" if result.rtol <= 1e-10 or plant.n_inputs == 1
                         else f"rtol {result.rtol:.2g}", int(result.nb_iter), elapsed)
     message = "" if cert.passed else (
-        f"the achieved poles differ from the requested by {error:.2g} (relative, > 1e-8): placing "
+        f"the achieved poles differ from the requested by {error:.2g} (relative, > {tol:.2g}): placing "
         f"{plant.n_states} poles with {plant.n_inputs} input(s) is too ill-conditioned here (eigenvector "
         f"condition {details['eigenvector_condition']:.2g}); lqr or an LMI region design places a region instead")
     return Design(name=spec.name, method=spec.method, plant=plant, K=K, solver=solver, certificate=cert,
                   details=details, status="ok" if cert.passed else "failed", message=message)
+
+
+def pole_tolerance(eigenvector_condition: float) -> float:
+    """Relative pole error a placed gain may have: 1e-8, or where the closed loop's eigenvectors are
+    so ill-conditioned that rounding alone moves the poles by more (``cond(V) eps``, with a factor
+    10), that floor -- but never more than 1e-6, beyond which the poles were not placed."""
+    return float(min(1e-6, max(1e-8, 10.0 * eigenvector_condition * np.finfo(float).eps)))
 
 
 def yt_iterations(n_states: int) -> int:
