@@ -267,3 +267,21 @@ def test_place_that_cannot_reach_its_poles_says_so():
     worst = max(np.abs(achieved - p).min() / abs(p) for p in wanted)
     assert worst > 1e-3 and not design.certificate.passed and design.certificate.tolerance <= 1e-6
     assert ld.evaluate(design).status == "failed"
+
+
+def test_robust_mpc_takes_the_empty_and_the_loaded_train_as_scenarios(tmp_path):
+    path = tmp_path / "loads.toml"
+    path.write_text(LOADS.replace('name = "mpc"\nmethod = "mpc"', 'name = "mpc"\nmethod = "mpc"\nrobust = true\n'
+                                  'scenarios = "vertices"'))
+    problem = ld.load_problem(path)
+    design = ld.run_design(problem.plant, problem.design_spec("mpc"), problem.box)
+    assert design.ok and len(design.details["load_scenarios"]) == 2
+    pieces = design.controller.pieces
+    assert len(pieces) == 1 + 4 + 2                       # nominal, the box's vertices, empty, loaded
+    # The scenario models are the empty (20 kg cars) and the loaded (80 kg) trains: their ZOH
+    # velocity response to the engine's force differs by the total mass.
+    plant_empty = problem.plant.with_parameters(masses=[100.0, 20, 20, 20, 20])
+    plant_full = problem.plant.with_parameters(masses=[100.0, 80, 80, 80, 80])
+    for piece, plant in zip(pieces[-2:], (plant_empty, plant_full)):
+        Ad, _ = plant.discretize(design.controller.settings.dt)
+        assert np.allclose(piece.Ad, piece.task.T @ Ad @ np.linalg.pinv(piece.task.T), atol=1e-12)

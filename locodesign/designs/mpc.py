@@ -94,6 +94,10 @@ def mpc(plant: Plant, spec, box=None) -> Design:
     # The nominal scenario is the plant itself: with_parameters(k=...) gives every coupler one k (the
     # box's convention), which would flatten a train's own stiffnesses.
     plants = [plant] + [plant.with_parameters(mu=m, k=k) for m, k in params[1:]]
+    # Uncertain loads: the empty and the loaded train are scenarios too (at the nominal mu, k);
+    # loads between them are not covered, only sampled (``[sweep] trains``).
+    loads = box.load_scenarios(plant.masses) if spec.robust else []
+    plants += [plant.with_parameters(masses=m) for m in loads]
     tasks = [regulation_task(p) if spec.v_ref is None else speed_task(p, spec.v_ref, settings.R) for p in plants]
     try:
         qp, pieces = multi_stage(plants, tasks, settings, spec.branch_block)
@@ -122,6 +126,7 @@ def mpc(plant: Plant, spec, box=None) -> Design:
     # The unconstrained MPC is exactly the discrete LQR only with one scenario and every move free.
     cert = _certificate(pc, settings, K, nominal_only=len(plants) == 1 and settings.move_block == 1)
     details = {"scenarios": [list(p) for p in params], "horizon": spec.horizon, "dt": spec.dt,
+               "load_scenarios": ["every load range empty", "every load range loaded"][:len(loads)],
                "unconstrained_gain_check": cert.checks.get("gain_vs_dlqr"), "qp_size": list(qp.A.shape),
                "n_variables": int(qp.H.shape[0]), "F_min": settings.F_min, "F_max": settings.F_max,
                "offset_free": tau is not None, "move_block": settings.move_block,

@@ -125,6 +125,22 @@ class Box:
         """The 4 corners as rows ``(mu, k)``."""
         return np.array(list(product((self.mu.low, self.mu.high), (self.k.low, self.k.high))))
 
+    def load_scenarios(self, nominal) -> list[np.ndarray]:
+        """The trains robust designs are made for besides the nominal one: every load range at its
+        low end (empty), and every one at its high end (loaded); none without loads.
+
+        These are scenarios, not vertices: ``A`` is not affine in the masses, so what a robust
+        design guarantees holds for these trains (over the whole (mu, k) box where its LMIs are
+        affine there); every other load is sampled (``[sweep] trains``).
+        """
+        out = []
+        for end in ("low", "high"):
+            masses = np.array(nominal, dtype=float)
+            for load in self.loads:
+                masses[load.first:load.last + 1] = getattr(load, end)
+            out.append(masses)
+        return out if self.loads else []
+
     def grid(self, n_mu: int, n_k: int) -> tuple[np.ndarray, np.ndarray]:
         """Axis values of a uniform ``n_mu x n_k`` grid (endpoints included)."""
         return np.linspace(self.mu.low, self.mu.high, n_mu), np.linspace(self.k.low, self.k.high, n_k)
