@@ -42,7 +42,7 @@ from ...model.plant import Plant
 from ...model.region import Region
 from .blocks import region_blocks
 from .certificate import _certificate, closed_loop_h2_squared, closed_loop_hinf_norm
-from .solve import HINF_RELAX, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, solve_lmi
+from .solve import HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, solve_lmi
 
 __all__ = ["closed_loop_h2_squared", "closed_loop_hinf_norm", "disturbance_matrix", "h2", "hinf", "lmi_region",
            "lqr_by_h2_lmi", "LmiProblem", "solve_lmi"]
@@ -96,6 +96,18 @@ def lmi_region(plant: Plant, spec, box=None) -> Design:
 def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     """How far from feasible: the smallest s with every region block <= s I (Q between the
     floor and 1e4 times it), reported relative to the floor."""
+    n, m = problem.B.shape
+    if n >= IPM_STATES:
+        value = _infeasibility_direct(problem)
+    else:
+        value = _infeasibility_cvxpy(problem)
+    details = dict(design.details, infeasibility=value)
+    message = design.message + (f"; smallest achievable largest LMI eigenvalue {value:.3g} (> 0: infeasible)"
+                                if value is not None else "")
+    return replace(design, K=None, certificate=None, message=message, details=details)
+
+
+def _infeasibility_cvxpy(problem: LmiProblem):
     import cvxpy as cp
 
     n, m = problem.B.shape
@@ -110,13 +122,33 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     try:
         prob = cp.Problem(cp.Minimize(s), cons)
         prob.solve(solver=cp.CLARABEL)
-        value = float(s.value) / Q_FLOOR if s.value is not None else None
+        return float(s.value) / Q_FLOOR if s.value is not None else None
     except cp.error.SolverError:
-        value = None
-    details = dict(design.details, infeasibility=value)
-    message = design.message + (f"; smallest achievable largest LMI eigenvalue {value:.3g} (> 0: infeasible)"
-                                if value is not None else "")
-    return replace(design, K=None, certificate=None, message=message, details=details)
+        return None
+
+
+def _infeasibility_direct(problem: LmiProblem):
+    """The same measure, assembled directly and solved by :mod:`.ipm`, in the balanced coordinates
+    (the bounds on Q are the original ones: ``Q~ >= c T^-2``)."""
+    from .blocks import stacked_block
+    from .clarabel import AffineLmi
+    from .solve import _Scaled
+
+    n, m = problem.B.shape
+    sc = _Scaled.of(problem)
+    lp = AffineLmi({"Q": (n, n), "W": (m, n), "s": ()}, ("Q",), batched=True)
+    low, high = sc.floor(Q_FLOOR), sc.floor(1e4 * Q_FLOOR)
+    lp.add_psd(lambda Q, W, s: Q - low)
+    lp.add_psd(lambda Q, W, s: high - Q)
+    for A in sc.A_vertices:
+        lp.add_psd_blocks(lambda Q, W, s, A=A: {k: s * np.eye(b.shape[-1]) - b for k, b in
+                                                region_blocks(A, sc.B, Q, W, problem.region, stacked_block).items()},
+                          dict.fromkeys(region_blocks(A, sc.B, np.eye(n), np.zeros((m, n)), problem.region,
+                                                      np.block), 0.0))
+    sol = lp.solve_ipm(lp.linear(lambda s, **v: s))
+    if sol.status not in ("Solved", "AlmostSolved"):
+        return None
+    return float(lp.unknowns(np.asarray(sol.x))["s"]) / Q_FLOOR
 
 
 def _performance_problem(plant, spec, box, objective):
@@ -143,7 +175,7 @@ def h2(plant: Plant, spec, box=None) -> Design:
     problem, region = _performance_problem(plant, spec, box, "h2")
     result = solve_lmi(problem, tol=1e-10)
     extra = {"robust": spec.robust}
-    if result.status == "ok" and region.empty_spec and not spec.robust:
+    if result.status == "ok" and region.empty_spec and not spec.robust and result.lyapunov_dual is not None:
         # Pure nominal H2: the optimal gain is R^-1 B'P with P the multiplier of the
         # Lyapunov inequality, 1e3-1e4 times more accurate than the primal W Q^-1.
         K_dual = np.linalg.solve(problem.R, plant.B.T @ result.lyapunov_dual)
@@ -207,7 +239,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     from ...analysis.riccati import lyapunov
     from .._riccati_check import riccati_certificate
 
-    problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
+    problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R, backend="cvxpy")
     for tol in (1e-10, 1e-12):
         result = solve_lmi(problem, tol=tol)
         if result.status != "ok":

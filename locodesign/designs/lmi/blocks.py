@@ -47,13 +47,22 @@ def h2_blocks(A, B, Q, W, Z, B1, C1, D12, bmat) -> dict:
     return {"lyapunov": M + M.T + B1 @ B1.T, "cost": -bmat([[Z, CQ], [CQ.T, Q]])}
 
 
+def h2_split_blocks(A, B, Q, W, Y, B1, R_half, bmat) -> dict:
+    """The H2 LMIs with the cost split as ``tr(Qx Q) + tr(Y)`` (Boyd et al. 1994, sec. 7.2; valid as
+    ``C1' D12 = 0``): ``lyapunov`` <= 0 and ``-cost`` <= 0, i.e. ``Y >= R^1/2 W Q^-1 W' R^1/2``.
+    Y is m x m where the Z of :func:`h2_blocks` is (n + m) x (n + m): half the unknowns of a train."""
+    M = A @ Q - B @ W
+    RW = R_half @ W
+    return {"lyapunov": M + _t(M) + B1 @ B1.T, "cost": -bmat([[Y, RW], [_t(RW), Q]])}
+
+
 def hinf_blocks(A, B, Q, W, gamma, B1, C1, D12, bmat, eye) -> dict:
     """The bounded-real LMI ``name -> block`` (must be negative definite): ``||T_zw||_inf < gamma``."""
     M = A @ Q - B @ W
     CQ = C1 @ Q - D12 @ W
     nw, nz = B1.shape[1], C1.shape[0]
     zeros = np.zeros((nw, nz))
-    return {"bounded-real": bmat([[M + M.T, B1, CQ.T], [B1.T, -gamma * eye(nw), zeros],
+    return {"bounded-real": bmat([[M + _t(M), B1, _t(CQ)], [B1.T, -gamma * eye(nw), zeros],
                                   [CQ, zeros.T, -gamma * eye(nz)]])}
 
 

@@ -19,6 +19,7 @@ import numpy as np
 from scipy import sparse
 
 SQRT2 = np.sqrt(2.0)
+CHUNK = 128   # basis vectors evaluated at once: bounds the dense scratch to CHUNK x d x d
 
 
 def svec(M: np.ndarray) -> np.ndarray:
@@ -26,6 +27,13 @@ def svec(M: np.ndarray) -> np.ndarray:
     of every matrix of a stack along the last two axes."""
     r, c, weight = _svec_indices(M.shape[-1])
     return M[..., r, c] * weight
+
+
+@lru_cache(maxsize=64)
+def _svec_selection(d: int) -> sparse.csr_matrix:
+    """The sparse ``(d(d+1)/2, d*d)`` matrix S with ``S vec(M) = svec(M)`` (vec row by row)."""
+    r, c, weight = _svec_indices(d)
+    return sparse.csr_matrix((weight, (np.arange(len(r)), r * d + c)), shape=(len(r), d * d))
 
 
 @lru_cache(maxsize=64)
@@ -77,6 +85,7 @@ class AffineLmi:
             start += size
         self.n_x = start
         self._A, self._b, self._cones = [], [], []
+        self._blocks = []   # (F0 - shift I, J) of every cone: F(x) = F0 + reshape(J x)
 
     def unknowns(self, x) -> dict:
         """The unknowns of ``x`` (one vector, or a stack of them along the last axis): name -> array
@@ -98,28 +107,64 @@ class AffineLmi:
                 out[name] = values.reshape(lead + shape)
         return out
 
-    def _basis(self):
-        zero = np.zeros(self.n_x)
-        yield self.unknowns(zero)
-        for i in range(self.n_x):
-            e = zero.copy()
-            e[i] = 1.0
-            yield self.unknowns(e)
+    def _basis_chunks(self):
+        """Zero, then every basis vector, in chunks of at most :data:`CHUNK` vectors (rows)."""
+        yield np.zeros((1, self.n_x))
+        for start in range(0, self.n_x, CHUNK):
+            stop = min(start + CHUNK, self.n_x)
+            E = np.zeros((stop - start, self.n_x))
+            E[np.arange(stop - start), np.arange(start, stop)] = 1.0
+            yield E
 
-    def _evaluate(self, fn):
-        """``fn`` at zero and at every basis vector, stacked along a leading axis (a dict of stacks
-        when fn returns a dict), batched or one call at a time."""
+    def _evaluate_chunk(self, fn, X):
+        """``fn`` at every row of ``X``, stacked along a leading axis (a dict of stacks when fn
+        returns a dict), batched or one call at a time."""
         if self.batched:
-            return fn(**self.unknowns(np.vstack([np.zeros(self.n_x), np.eye(self.n_x)])))
-        values = [fn(**v) for v in self._basis()]
+            return fn(**self.unknowns(X))
+        values = [fn(**self.unknowns(x)) for x in X]
         if isinstance(values[0], dict):
             return {name: np.stack([np.atleast_2d(v[name]) for v in values]) for name in values[0]}
         return np.asarray(values, dtype=float)
 
+    def _evaluate(self, fn):
+        """``fn`` at zero and at every basis vector: ``F0`` and the sparse coefficients, a
+        ``(d*d, n_x)`` matrix whose column i is ``vec(F_i - F0)`` (a dict of pairs when fn
+        returns a dict, else one pair).
+
+        The basis is evaluated in chunks and each chunk's differences are kept sparse, so no
+        dense ``(n_x, d, d)`` stack is ever held: a 40-state train has ``n_x = 861`` unknowns
+        and 80 x 80 sector blocks, 44 MB per block dense and ~0.3 MB sparse.
+        """
+        chunks = self._basis_chunks()
+        first = self._evaluate_chunk(fn, next(chunks))
+        single = not isinstance(first, dict)
+        first = {"": first} if single else first
+        F0 = {name: np.asarray(F, dtype=float).reshape((-1,) + np.shape(F)[-2:])[0] if np.ndim(F) >= 2
+              else np.reshape(np.asarray(F, dtype=float), (1, 1)) for name, F in first.items()}
+        parts = {name: [] for name in F0}
+        column = 0
+        for X in chunks:
+            values = self._evaluate_chunk(fn, X)
+            values = {"": values} if single else values
+            for name, F in values.items():
+                d = F0[name].shape[-1]
+                F = np.broadcast_to(np.asarray(F, dtype=float).reshape((-1,) + F0[name].shape) if np.ndim(F) >= 2
+                                    else np.reshape(F, (-1, 1, 1)), (len(X), d, d))
+                D = (F - F0[name]).reshape(len(X), d * d)
+                cols, rows = np.nonzero(D)
+                parts[name].append((rows, cols + column, D[cols, rows]))
+            column += len(X)
+        out = {}
+        for name, F in F0.items():
+            d = F.shape[-1]
+            rows, cols, vals = (np.concatenate(x) for x in zip(*parts[name])) if parts[name] else ([], [], [])
+            out[name] = (F, sparse.csc_matrix((vals, (rows, cols)), shape=(d * d, self.n_x)))
+        return out[""] if single else out
+
     def linear(self, fn) -> np.ndarray:
         """The cost vector c of an affine scalar ``fn(**unknowns)`` (its constant dropped)."""
-        values = np.reshape(self._evaluate(fn), (self.n_x + 1,))
-        return values[1:] - values[0]
+        _, J = self._evaluate(fn)
+        return J.toarray().ravel()
 
     def add_psd(self, fn, shift: float = 0.0):
         """Require ``fn(**unknowns) - shift I`` to be positive semidefinite (fn affine, symmetric)."""
@@ -127,20 +172,20 @@ class AffineLmi:
 
     def add_psd_blocks(self, fn, shifts: dict):
         """Require every block ``fn(**unknowns)[name] - shifts[name] I`` to be positive semidefinite:
-        one PSD cone each, from one evaluation of ``fn`` per basis vector (or one in all, batched)."""
-        for name, F in self._evaluate(fn).items():
-            F = np.broadcast_to(F, (self.n_x + 1,) + F.shape[-2:])
-            d = F.shape[-1]
+        one PSD cone each, from one evaluation of ``fn`` per basis vector (or per chunk, batched)."""
+        for name, (F0, J) in self._evaluate(fn).items():
+            d = F0.shape[-1]
             # s = b - A x = svec(F(x) - shift I)  ->  b = svec(F0 - shift I), A = -[svec(F_i)]
-            self._A.append(-svec(F[1:] - F[0]).T)
-            self._b.append(svec(F[0] - shifts[name] * np.eye(d)))
+            self._A.append(-(_svec_selection(d) @ J))
+            self._b.append(svec(F0 - shifts[name] * np.eye(d)))
             self._cones.append(d)
+            self._blocks.append((F0 - shifts[name] * np.eye(d), J))
 
     def solve(self, cost: np.ndarray, tol: float = 1e-8, max_iter: int = 200):
         """Clarabel's solution object (``x``, ``status``, ``iterations``, ``solve_time``)."""
         import clarabel
 
-        A = sparse.csc_matrix(np.vstack(self._A))
+        A = sparse.vstack(self._A, format="csc")
         b = np.concatenate(self._b)
         P = sparse.csc_matrix((self.n_x, self.n_x))
         settings = clarabel.DefaultSettings()
@@ -151,14 +196,22 @@ class AffineLmi:
                                         [clarabel.PSDTriangleConeT(d) for d in self._cones], settings)
         return solver.solve()
 
+    def solve_ipm(self, cost: np.ndarray, tol: float = 1e-8, max_iter: int = 100):
+        """The same problem by the Schur-complement interior-point method of :mod:`.ipm`
+        (``x``, ``status`` in Clarabel's words, ``iterations``, ``solve_time``, and ``Z``)."""
+        from .ipm import MIN_TOL, solve
+
+        return solve(self._blocks, cost, max(tol, MIN_TOL), max_iter)
+
 
 
 
 class AffineLmiProblem(AffineLmi):
     """The state-feedback unknowns, ``x = [upper triangle of Q, vec(W), t]``; blocks are ``fn(Q, W, t)``."""
 
-    def __init__(self, n: int, m: int, with_t: bool):
-        super().__init__({"Q": (n, n), "W": (m, n)} | ({"t": ()} if with_t else {}), symmetric=("Q",))
+    def __init__(self, n: int, m: int, with_t: bool, batched: bool = False):
+        super().__init__({"Q": (n, n), "W": (m, n)} | ({"t": ()} if with_t else {}), symmetric=("Q",),
+                         batched=batched)
         self.n, self.m, self.with_t = n, m, with_t
 
     def unpack(self, x):
@@ -168,7 +221,11 @@ class AffineLmiProblem(AffineLmi):
 
     def add_psd(self, fn, shift: float = 0.0):
         """Require ``fn(Q, W, t) - shift I`` to be positive semidefinite (fn affine)."""
-        super().add_psd(lambda Q, W, t=0.0: fn(Q, W, t), shift)
+        AffineLmi.add_psd_blocks(self, lambda **v: {"block": fn(v["Q"], v["W"], v.get("t", 0.0))}, {"block": shift})
+
+    def add_psd_blocks(self, fn, shifts: dict):
+        """Require every block ``fn(Q, W, t)[name] - shifts[name] I`` to be positive semidefinite."""
+        AffineLmi.add_psd_blocks(self, lambda **v: fn(v["Q"], v["W"], v.get("t", 0.0)), shifts)
 
 
 STATUS = {"Solved": "optimal", "AlmostSolved": "optimal_inaccurate", "PrimalInfeasible": "infeasible",

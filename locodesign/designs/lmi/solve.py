@@ -12,7 +12,7 @@ import numpy as np
 
 from ...design import Certificate, SolverInfo
 from ...model.region import Region
-from .blocks import NON_STRICT, h2_blocks, hinf_blocks, region_blocks
+from .blocks import NON_STRICT, h2_blocks, hinf_blocks, region_blocks, stacked_block
 
 Q_FLOOR = 0.01       # Q >= Q_FLOOR I fixes the scale of the homogeneous LMIs (1 left Clarabel "inaccurate")
 EPS = 1e-6 * Q_FLOOR # strictness margin of "< 0" LMIs, on the same scale
@@ -50,6 +50,71 @@ class LmiProblem:
     R: np.ndarray | None = None
     gamma: float | None = None        # hinf only: fix gamma and maximise min eig(Q) instead
     modeler: str = "direct"           # region designs: "direct" (Clarabel, lmi_direct) or "cvxpy"
+    scaling: bool = True              # solve in balanced state coordinates (:func:`state_scaling`)
+    backend: str = "auto"             # "auto" | "clarabel" (direct) | "ipm" (direct) | "cvxpy"
+
+
+def state_scaling(A_vertices, enabled: bool = True) -> np.ndarray:
+    """The diagonal ``T`` (as a vector) of the state change ``x = T x~`` the LMIs are solved in.
+
+    A chain's position and velocity rows differ by its frequencies: ``A[x_i, v_i] = 1`` against
+    ``A[v_i, x_i] = -sum k / M_i``, 0.2 for the paper's toy train and ~100 1/s^2 for a real one
+    (1e5 kg, 1e7 N/m).  Balancing the mean ``|A_i|`` (LAPACK ``gebal``, no permutation) makes
+    each state's row and column norms alike, which for a chain puts positions in units of
+    velocity / omega_i (``T_pos ~ 1/omega_i``).  The factors are powers of 2, so ``T^-1 A T`` is
+    exact in floating point, and every LMI keeps its meaning: the problem is only re-expressed
+    (``Q = T Q~ T``, ``W = W~ T``, ``Q >= c I`` becomes ``Q~ >= c T^-2``), never changed.
+    """
+    from scipy.linalg import matrix_balance
+
+    A = np.abs(np.asarray(A_vertices)).mean(axis=0)
+    if not enabled or not np.any(A):
+        return np.ones(A.shape[0])
+    return np.asarray(matrix_balance(A, permute=False, separate=True)[1][0], dtype=float)
+
+
+@dataclass(frozen=True)
+class _Scaled:
+    """The problem's matrices in the balanced coordinates ``x = T x~`` and the input scaled so that
+    ``max |B~| = 1`` (``u = scale u~``)."""
+
+    T: np.ndarray
+    scale: float
+    A_vertices: np.ndarray
+    B: np.ndarray
+    perf: dict
+
+    @classmethod
+    def of(cls, problem: "LmiProblem") -> "_Scaled":
+        Av = np.asarray(problem.A_vertices, dtype=float)
+        T = state_scaling(Av, problem.scaling)
+        n, m = problem.B.shape
+        Bt = problem.B / T[:, None]
+        scale = 1.0 / np.abs(Bt).max()
+        perf = {}
+        if problem.objective in ("h2", "hinf"):
+            C1, D12 = _performance_matrices(problem.Qx, problem.R * scale**2, n, m)
+            perf = dict(B1=problem.B1 / T[:, None], C1=C1 * T[None, :], D12=D12)
+        return cls(T, scale, Av / T[None, :, None] * T[None, None, :], Bt * scale, perf)
+
+    def floor(self, c: float) -> np.ndarray:
+        """``Q~ >= floor(c)`` is ``Q >= c I``."""
+        return np.diag(c / self.T**2)
+
+    def original(self, Qs, Ws):
+        """``(Q, W, K)`` in the problem's coordinates and units from the scaled ``(Q~, W~)``."""
+        Q = self.T[:, None] * Qs * self.T[None, :]
+        Q = 0.5 * (Q + Q.T)
+        W = Ws * self.T[None, :]
+        return Q, W, self.scale * np.linalg.solve(Q, W.T).T
+
+    def original_perf(self, problem: "LmiProblem") -> dict:
+        """B1, C1, D12 of the problem's coordinates (input still scaled), for the re-check."""
+        if not self.perf:
+            return {}
+        n, m = problem.B.shape
+        C1, D12 = _performance_matrices(problem.Qx, problem.R * self.scale**2, n, m)
+        return dict(B1=problem.B1, C1=C1, D12=D12)
 
 
 def _performance_matrices(Qx, R, n, m):
@@ -61,66 +126,141 @@ def _performance_matrices(Qx, R, n, m):
 
 
 def solve_lmi(problem: LmiProblem, tol: float = 1e-8) -> LmiResult:
-    """Build and solve with Clarabel (directly for region designs, else through CVXPY); re-check in numpy."""
-    if problem.objective in ("gain", "none") and problem.modeler == "direct":
-        return _solve_region_direct(problem, tol)
-    return _solve_with_cvxpy(problem, tol)
+    """Build and solve; re-check in numpy.
+
+    Region designs (``modeler = "direct"``) and every design of :data:`IPM_STATES` states or more
+    are assembled directly (:mod:`.clarabel`); small ones go to Clarabel, larger ones to the
+    Schur-complement interior-point method of :mod:`.ipm` (``problem.backend`` forces one).  Small
+    H2 / H-infinity designs, and region designs with ``modeler = "cvxpy"``, go through CVXPY.
+    """
+    n = problem.B.shape[0]
+    if problem.backend == "cvxpy" or (problem.backend == "auto" and n < IPM_STATES and (
+            problem.objective in ("h2", "hinf") or problem.modeler == "cvxpy")):
+        return _solve_with_cvxpy(problem, tol)
+    return _solve_direct(problem, tol)
 
 
-def _solve_region_direct(problem: LmiProblem, tol: float) -> LmiResult:
-    """The region LMIs of :func:`region_blocks`, assembled for Clarabel by :mod:`.lmi_direct`."""
-    from .clarabel import STATUS, AffineLmiProblem
+IPM_STATES = 10    # from this many states on (a train of 5 units) the LMIs go to :mod:`.ipm`
+
+
+def _use_ipm(problem: LmiProblem) -> bool:
+    return problem.backend == "ipm" or (problem.backend == "auto" and problem.B.shape[0] >= IPM_STATES)
+
+
+def _solve_direct(problem: LmiProblem, tol: float) -> LmiResult:
+    """Every LMI of the objective and the region, built by the numpy builders of :mod:`.blocks`
+    on stacks of basis unknowns (coefficients kept sparse, :class:`.clarabel.AffineLmi`), solved
+    by Clarabel or by :mod:`.ipm`, in the balanced coordinates of :class:`_Scaled`."""
+    from .blocks import _t, h2_split_blocks
+    from .clarabel import STATUS, AffineLmi
 
     start = time.perf_counter()
-    Av = np.asarray(problem.A_vertices)
+    sc = _Scaled.of(problem)
     n, m = problem.B.shape
-    scale = 1.0 / np.abs(problem.B).max()
-    Bs = problem.B * scale
-    gain = problem.objective == "gain"
-    lp = AffineLmiProblem(n, m, with_t=gain)
-    lp.add_psd(lambda Q, W, t: Q, shift=Q_FLOOR)
-    if gain:
-        lp.add_psd(lambda Q, W, t: np.block([[t * np.eye(m), W], [W.T, Q]]))
-    for A in Av:
-        for name in region_blocks(A, Bs, np.eye(n), np.zeros((m, n)), problem.region, np.block):
-            lp.add_psd(lambda Q, W, t, A=A, name=name: -region_blocks(A, Bs, Q, W, problem.region, np.block)[name],
-                       shift=EPS)
-    cost = np.zeros(lp.n_x)
-    if gain:
-        cost[-1] = 1.0
-    sol = lp.solve(cost, tol)
-    build = time.perf_counter() - start - float(sol.solve_time)   # assembling the blocks + Clarabel's setup
-    status = STATUS.get(str(sol.status), str(sol.status))
-    solver = SolverInfo("CLARABEL (direct)", status, int(sol.iterations), float(sol.solve_time), build)
-    if status.startswith("infeasible"):
-        return LmiResult("infeasible", None, None, None, solver, message=f"Clarabel: {status}")
-    if status not in ("optimal", "optimal_inaccurate"):
-        return LmiResult("failed", None, None, None, solver, message=f"Clarabel: {status}")
-    Qv, Wv, t = lp.unpack(np.asarray(sol.x))
-    K = scale * np.linalg.solve(Qv, Wv.T).T
-    cost_value = float(scale * np.sqrt(max(t, 0.0) / Q_FLOOR)) if gain else None
+    Bs = sc.B
+    objective = problem.objective
+    shapes = {"Q": (n, n), "W": (m, n)}
+    symmetric = ["Q"]
+    if objective == "gain":
+        shapes["t"] = ()
+    elif objective == "h2":
+        shapes["Y"] = (m, m)
+        symmetric.append("Y")
+    elif objective == "hinf":
+        shapes["g"] = ()           # gamma, or the floor of Q when gamma is fixed
+    lp = AffineLmi(shapes, symmetric, batched=True)
+    eye = lambda k: np.eye(k)
+    R_half = None
+    if objective == "h2":
+        R_half = sc.perf["D12"][n:]
+    if objective in ("gain", "none"):
+        floor = sc.floor(Q_FLOOR)
+        lp.add_psd(lambda Q, W, **v: Q - floor)
+    elif objective == "hinf" and problem.gamma is not None:
+        unit = sc.floor(1.0)
+        lp.add_psd(lambda Q, W, g: Q - g * unit)
+    else:
+        floor = sc.floor(EPS)
+        lp.add_psd(lambda Q, W, **v: Q - floor)
+    if objective == "gain":
+        lp.add_psd(lambda Q, W, t: stacked_block([[t * np.eye(m), W], [_t(W), Q]]))
+    with_region = objective in ("gain", "none") or not problem.region.empty_spec
+    for A in sc.A_vertices:
+        def blocks(Q, W, A=A, **v):
+            out = {}
+            if with_region:
+                out.update({k: -b for k, b in region_blocks(A, Bs, Q, W, problem.region, stacked_block).items()})
+            if objective == "h2":
+                out.update({k: -b for k, b in h2_split_blocks(A, Bs, Q, W, v["Y"], sc.perf["B1"], R_half,
+                                                              stacked_block).items()})
+            if objective == "hinf":
+                gamma = problem.gamma if problem.gamma is not None else v["g"]
+                out.update({k: -b for k, b in hinf_blocks(A, Bs, Q, W, gamma, bmat=stacked_block, eye=eye,
+                                                          **sc.perf).items()})
+            return out
 
-    return LmiResult("ok", K, Qv, Wv, solver, cost_value,
-                     block_max_eig=_recheck_blocks(problem, Av, Bs, Qv, Wv, None, {}))
+        probe = blocks(np.eye(n), np.zeros((m, n)), Y=np.eye(m), g=1.0)
+        lp.add_psd_blocks(blocks, {k: 0.0 if k in NON_STRICT else EPS for k in probe})
+    if objective == "gain":
+        cost = lp.linear(lambda t, **v: t)
+    elif objective == "h2":
+        Qx_scaled = sc.T[:, None] * problem.Qx * sc.T[None, :]
+        cost = lp.linear(lambda Q, Y, **v: np.trace(Qx_scaled @ Q, axis1=-2, axis2=-1)
+                         + np.trace(Y, axis1=-2, axis2=-1))
+    elif objective == "hinf":
+        cost = lp.linear(lambda g, **v: -g if problem.gamma is not None else g)
+    else:
+        cost = np.zeros(lp.n_x)
+    use_ipm = _use_ipm(problem)
+    sol = lp.solve_ipm(cost, tol) if use_ipm else lp.solve(cost, tol)
+    build = time.perf_counter() - start - float(sol.solve_time)   # assembling the blocks + the solver's setup
+    status = STATUS.get(str(sol.status), str(sol.status))
+    name = "IPM (direct, Schur complement)" if use_ipm else "CLARABEL (direct)"
+    solver = SolverInfo(name, status, int(sol.iterations), float(sol.solve_time), build)
+    who = "IPM" if use_ipm else "Clarabel"
+    if status.startswith("infeasible"):
+        return LmiResult("infeasible", None, None, None, solver, message=f"{who}: {status}")
+    if status not in ("optimal", "optimal_inaccurate"):
+        return LmiResult("failed", None, None, None, solver, message=f"{who}: {status}")
+    v = lp.unknowns(np.asarray(sol.x))
+    Qv, Wv, K = sc.original(v["Q"], v["W"])
+    dual = None
+    if objective == "gain":
+        cost_value = float(sc.scale * np.sqrt(max(float(v["t"]), 0.0) / Q_FLOOR))
+        bound = None
+    elif objective == "h2":
+        bound = {"Y": v["Y"]}
+        cost_value = float(np.trace(problem.Qx @ Qv) + np.trace(v["Y"]))
+        if use_ipm:
+            # The multiplier of the first vertex's Lyapunov block, T P T in the scaled coordinates.
+            names = list(probe)
+            index = 1 + names.index("lyapunov")
+            dual = np.asarray(sol.Z[index]) / sc.T[:, None] / sc.T[None, :]
+    elif objective == "hinf":
+        cost_value = float(problem.gamma if problem.gamma is not None else v["g"])
+        bound = cost_value
+    else:
+        cost_value = bound = None
+    block_eigs = _recheck_blocks(problem, problem.A_vertices, problem.B * sc.scale, Qv, Wv, bound,
+                                 sc.original_perf(problem))
+    return LmiResult("ok", K, Qv, Wv, solver, cost_value, block_max_eig=block_eigs, lyapunov_dual=dual)
 
 
 def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
     import cvxpy as cp
 
     start = time.perf_counter()
-    Av = np.asarray(problem.A_vertices)
+    sc = _Scaled.of(problem)
+    Av = sc.A_vertices
     n, m = problem.B.shape
-    scale = 1.0 / np.abs(problem.B).max()   # u = scale * u': B' has unit entries
-    Bs = problem.B * scale
+    scale = sc.scale   # u = scale * u': B' has unit entries
+    Bs = sc.B
     Q = cp.Variable((n, n), symmetric=True)
     W = cp.Variable((m, n))
     eye = lambda k: np.eye(k)
     constraints = []
     cost_var = None
-    perf = {}
-    if problem.objective in ("h2", "hinf"):
-        C1, D12 = _performance_matrices(problem.Qx, problem.R * scale**2, n, m)
-        perf = dict(B1=problem.B1, C1=C1, D12=D12)
+    perf = sc.perf
     if problem.objective == "h2":
         Z = cp.Variable((n + m, n + m), symmetric=True)
         cost_var = Z
@@ -130,13 +270,13 @@ def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
             blocks = h2_blocks(A, Bs, Q, W, Z, bmat=cp.bmat, **perf)
             lyapunov.append(blocks["lyapunov"] << 0)
             constraints += [lyapunov[-1], blocks["cost"] << 0]
-        constraints.append(Q >> EPS * np.eye(n))
+        constraints.append(Q >> sc.floor(EPS))
     elif problem.objective == "hinf":
         if problem.gamma is None:
             gamma = cp.Variable()
             cost_var = gamma
             objective = cp.Minimize(gamma)
-            constraints.append(Q >> EPS * np.eye(n))
+            constraints.append(Q >> sc.floor(EPS))
         else:
             # gamma fixed slightly above its infimum: spend the slack on a well-conditioned Q
             # (the infimum is often reached only as K -> infinity).
@@ -144,12 +284,12 @@ def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
             cost_var = gamma
             floor = cp.Variable()
             objective = cp.Maximize(floor)
-            constraints.append(Q >> floor * np.eye(n))
+            constraints.append(Q >> floor * sc.floor(1.0))
         for A in Av:
             block = hinf_blocks(A, Bs, Q, W, gamma, bmat=cp.bmat, eye=eye, **perf)["bounded-real"]
             constraints.append(block << -EPS * np.eye(block.shape[0]))
     else:
-        constraints.append(Q >> Q_FLOOR * np.eye(n))
+        constraints.append(Q >> sc.floor(Q_FLOOR))
         if problem.objective == "gain":
             t = cp.Variable()
             cost_var = t
@@ -177,9 +317,7 @@ def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
         return LmiResult("infeasible", None, None, None, solver, message=f"Clarabel: {prob.status}")
     if prob.status not in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) or Q.value is None:
         return LmiResult("failed", None, None, None, solver, message=f"Clarabel: {prob.status}")
-    Qv = 0.5 * (Q.value + Q.value.T)
-    Wv = W.value
-    K = scale * np.linalg.solve(Qv, Wv.T).T    # K = scale * W Q^-1
+    Qv, Wv, K = sc.original(0.5 * (Q.value + Q.value.T), W.value)   # K = scale * W Q^-1
     if problem.objective == "h2":
         cost = float(np.trace(cost_var.value))
     elif problem.objective == "hinf":
@@ -189,15 +327,22 @@ def _solve_with_cvxpy(problem: LmiProblem, tol: float) -> LmiResult:
         cost = float(scale * np.sqrt(max(cost_var.value, 0.0) / Q_FLOOR))   # bound on ||K||_2
     else:
         cost = None
-    block_eigs = _recheck_blocks(problem, Av, Bs, Qv, Wv, cost_var, perf)
-    dual = np.asarray(lyapunov[0].dual_value) if problem.objective == "h2" else None
+    # The re-check is in the problem's own coordinates, with the unscaled matrices.
+    bound = {"Z": cost_var.value} if problem.objective == "h2" else (
+        float(cost_var.value) if problem.objective == "hinf" else None)
+    block_eigs = _recheck_blocks(problem, problem.A_vertices, problem.B * scale, Qv, Wv, bound,
+                                 sc.original_perf(problem))
+    # The multiplier of T^-1 (...) T^-1 <= 0 is T P T: P = T^-1 (T P T) T^-1.
+    dual = (np.asarray(lyapunov[0].dual_value) / sc.T[:, None] / sc.T[None, :]
+            if problem.objective == "h2" else None)
     return LmiResult("ok", K, Qv, Wv, solver, cost, block_max_eig=block_eigs, lyapunov_dual=dual)
 
 
 
 
-def _recheck_blocks(problem, Av, Bs, Qv, Wv, cost_var, perf) -> dict:
-    """Largest eigenvalue of every LMI block, re-evaluated in numpy with the solver's matrices.
+def _recheck_blocks(problem, Av, Bs, Qv, Wv, bound, perf) -> dict:
+    """Largest eigenvalue of every LMI block, re-evaluated in numpy with the solver's matrices
+    (``bound``: ``{"Z": Z}`` or ``{"Y": Y}`` of an H2 design, gamma of an H-infinity one).
 
     Values are raw: a strict block ("< 0", including ``-Q``) must come out
     negative, a non-strict one ("<= 0") at most :data:`LMI_TOL`.
@@ -207,10 +352,15 @@ def _recheck_blocks(problem, Av, Bs, Qv, Wv, cost_var, perf) -> dict:
         blocks = {}
         if problem.objective in ("gain", "none") or not problem.region.empty_spec:
             blocks.update(region_blocks(A, Bs, Qv, Wv, problem.region, np.block))
-        if problem.objective == "h2":
-            blocks.update(h2_blocks(A, Bs, Qv, Wv, cost_var.value, bmat=np.block, **perf))
+        if problem.objective == "h2" and "Z" in bound:
+            blocks.update(h2_blocks(A, Bs, Qv, Wv, bound["Z"], bmat=np.block, **perf))
+        elif problem.objective == "h2":
+            from .blocks import h2_split_blocks
+
+            R_half = perf["D12"][Qv.shape[0]:]
+            blocks.update(h2_split_blocks(A, Bs, Qv, Wv, bound["Y"], perf["B1"], R_half, np.block))
         if problem.objective == "hinf":
-            blocks.update(hinf_blocks(A, Bs, Qv, Wv, float(cost_var.value), bmat=np.block, eye=np.eye, **perf))
+            blocks.update(hinf_blocks(A, Bs, Qv, Wv, bound, bmat=np.block, eye=np.eye, **perf))
         for name, block in blocks.items():
             out[f"{name}@vertex{i}"] = float(np.linalg.eigvalsh(0.5 * (block + block.T)).max())
     return out

@@ -1,0 +1,257 @@
+"""A primal-dual interior-point method for LMI problems whose coefficients are sparse.
+
+The problem is the one :class:`.clarabel.AffineLmi` assembles::
+
+    min c'x   s.t.   S_j = F_j0 + sum_i x_i F_ji  >= 0   (j = 1 .. p, d_j x d_j blocks)
+    max -sum_j tr(F_j0 Z_j)   s.t.   sum_j tr(F_ji Z_j) = c_i,   Z_j >= 0   (its dual)
+
+Clarabel factors the full KKT matrix, in which every PSD cone of size d is a dense block
+of size d(d+1)/2: for a 40-state train the 80 x 80 sector blocks are 3240 x 3240 dense,
+and one iteration costs tens of GFlop (more than 30 s for N = 10 with a sector).  Here the
+search direction comes from the Schur complement in x alone (HKM direction, Helmberg,
+Rendl, Vanderbei & Wolkowicz 1996; Kojima, Shindoh & Hara 1997; Monteiro 1997)::
+
+    M_ik = sum_j tr(F_ji Z_j F_jk S_j^-1)            (n_x x n_x, dense, Cholesky)
+
+formed from the sparse F_ji (each a handful of entries: the chain's A has three per row)
+with one sparse product and one batched dense product per block, O(n_x d^3) in all, as
+SDPA and SDPT3 do.  Infeasible start, Mehrotra predictor-corrector, separate primal and
+dual step lengths (Todd, Toh & Tutuncu 1998).  Infeasibility is a status, not an
+exception: a dual direction ``Z >= 0`` with ``sum_j tr(F_ji Z_j) ~ 0`` and
+``sum_j tr(F_j0 Z_j) < 0`` proves that no x makes every block PSD, and it is
+re-checked in numpy before it is reported.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg, sparse
+
+STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
+MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
+STALL = 5            # iterations without a better worst-of(gap, residuals) before stopping
+ALMOST = 1e3         # a stalled iterate within ALMOST * tol is "AlmostSolved" (Clarabel's reduced tolerances)
+INFEASIBLE_TOL = 1e-8  # a dual ray is a certificate when |sum tr(F_i Z)| <= this * (-sum tr(F_0 Z))
+
+
+@dataclass(frozen=True)
+class IpmSolution:
+    """What :func:`solve` found; ``Z`` the dual matrices (the multipliers of the blocks)."""
+
+    x: np.ndarray
+    status: str            # "Solved", "AlmostSolved", "PrimalInfeasible", "MaxIterations", "NumericalError"
+    iterations: int
+    solve_time: float
+    Z: tuple
+    gap: float
+    primal_residual: float
+    dual_residual: float
+
+
+def _hermitian_form(F0, J):
+    """``(F0_c, J_c)`` of a block that is the real form ``[[A, -B], [B, A]]`` of the Hermitian
+    ``A + iB`` (every coefficient alike), else None.  The sector LMI is one: ``[[s S, c N],
+    [-c N, s S]] < 0`` with S symmetric and N skew is ``s S - i c N < 0`` (half the size)."""
+    d = F0.shape[0]
+    if d % 2 or d < 4:
+        return None
+    n = d // 2
+    idx = np.arange(d * d).reshape(d, d)
+    A, B = idx[:n, :n].ravel(), idx[n:, :n].ravel()
+    D, C = idx[n:, n:].ravel(), idx[:n, n:].ravel()
+    Jr = sparse.csr_matrix(J)
+    F = np.ravel(F0)
+    same = lambda a, b: (np.array_equal(F[a], F[b]) and (Jr[a] - Jr[b]).count_nonzero() == 0)
+    if not (same(A, D) and np.array_equal(F[C], -F[B]) and (Jr[C] + Jr[B]).count_nonzero() == 0):
+        return None
+    return (F[A] + 1j * F[B]).reshape(n, n), sparse.csc_matrix(Jr[A] + 1j * Jr[B])
+
+
+class _Block:
+    """One LMI block ``F0 + mat(J x) >= 0``, real symmetric or (``weight`` 2) complex Hermitian:
+    a real ``[[A, -B], [B, A]]`` block is solved as ``A + iB``, whose traces are half the real ones."""
+
+    def __init__(self, F0: np.ndarray, J: sparse.spmatrix):
+        F0 = np.asarray(F0, dtype=float)
+        self.real_size = F0.shape[0]
+        hermitian = _hermitian_form(F0, J)
+        self.weight = 1.0 if hermitian is None else 2.0
+        if hermitian is not None:
+            F0, J = hermitian
+        self.F0 = F0
+        self.d = d = F0.shape[0]
+        J = sparse.csc_matrix(J)
+        self.J = J
+        self.JH = J.conj().T.tocsr()
+        JT = J.T.tocsc()
+        self.row_blocks = [JT[:, p * d:(p + 1) * d].tocsr() for p in range(d)]   # J_p^T: (n_x, d) each
+        m = J.shape[1]
+        coo = J.tocoo()
+        r, c = np.divmod(coo.row, d)
+        # Each F_k touches a few rows (and the same columns): R_k, padded to one width R with
+        # rows where F_k is zero.  Then Z F_k S^-1 = Z[:, R_k] (F_k[R_k, R_k] S^-1[R_k, :]).
+        support = np.zeros((m, d), dtype=bool)
+        support[coo.col, r] = True
+        width = max(1, int(support.sum(axis=1).max(initial=1)))
+        self.rows = np.argsort(~support, axis=1, kind="stable")[:, :width]     # (m, R)
+        where = np.empty((m, d), dtype=int)
+        where[np.arange(m)[:, None], self.rows] = np.arange(width)[None, :]
+        self.small = np.zeros((m, width, width), dtype=J.dtype)
+        self.small[coo.col, where[coo.col, r], where[coo.col, c]] = coo.data
+
+    def value(self, x):
+        return self.F0 + (self.J @ x).reshape(self.d, self.d)
+
+    def inner(self, X, Y) -> float:
+        """``tr(X Y)`` of the real block (both Hermitian)."""
+        return self.weight * float(np.real(np.vdot(X, Y)))
+
+    def adjoint(self, Y):
+        """``[tr(F_i Y)]_i`` of the real block (Y square; only its Hermitian part counts)."""
+        return self.weight * np.real(self.JH @ np.ravel(_herm(Y)))
+
+    def schur(self, Sinv, Z):
+        """``[tr(F_i Z F_k S^-1)]_ik = J^H (S^-T (x) Z) J``, with ``(S^-T (x) Z) J`` built in the
+        layout the last sparse product reads (``(d*d, n_x)``, the unknown's index fastest), so no
+        large array is ever transposed: ``U_p = (J_p^T S^-1)^T`` for each block row p of J (a
+        sparse product and a transpose small enough for the cache), then one GEMM ``Z [U_1 ...]``."""
+        m, d = self.J.shape[1], self.d
+        U = np.empty((d, d, m), dtype=np.result_type(Sinv, self.J.dtype))
+        for p, Jp in enumerate(self.row_blocks):
+            U[p] = (Jp @ Sinv).T                                 # U[p, c, k] = sum_q F_k[p, q] S^-1[q, c]
+        H = Z @ U.reshape(d, d * m)                               # H[r, (c, k)] = (Z F_k S^-1)[r, c]
+        return self.weight * np.real(self.JH @ H.reshape(d * d, m))   # <F_i, Z F_k S^-1>
+
+    def to_real(self, X):
+        """The real block of a Hermitian ``A + iB``: ``[[A, -B], [B, A]]`` (X itself when real)."""
+        if self.weight == 1.0:
+            return X
+        return np.block([[X.real, -X.imag], [X.imag, X.real]])
+
+
+def _herm(X):
+    return 0.5 * (X + X.conj().T)
+
+
+def _max_step(X, dX):
+    """The largest a with X + a dX >= 0 (inf if dX does not leave the cone)."""
+    L = np.linalg.cholesky(X)
+    Li = linalg.solve_triangular(L, np.eye(len(X)), lower=True)
+    lam = np.linalg.eigvalsh(_herm(Li @ dX @ Li.conj().T)).min()
+    return np.inf if lam >= 0 else -1.0 / lam
+
+
+def _inverse(X):
+    Li = linalg.solve_triangular(np.linalg.cholesky(X), np.eye(len(X)), lower=True)
+    return Li.conj().T @ Li
+
+
+def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
+    """Solve ``min c'x`` s.t. every ``F0 + mat(J x)`` of ``blocks`` (pairs ``(F0, J)``) is PSD."""
+    start = time.perf_counter()
+    blocks = [_Block(F0, J) for F0, J in blocks]
+    c = np.asarray(c, dtype=float)
+    m = len(c)
+    x = np.zeros(m)
+    S, Z = [], []
+    for b in blocks:
+        # S = Z = I: the problems come balanced (:func:`.solve.state_scaling`, unit input); SDPT3's
+        # data-scaled start (10 and more) took 37-65 iterations where I takes 24-26.
+        S.append(np.eye(b.d, dtype=b.F0.dtype))
+        Z.append(np.eye(b.d, dtype=b.F0.dtype))
+    n_total = sum(b.real_size for b in blocks)
+    norm_c = 1.0 + np.linalg.norm(c)
+    norm_F0 = 1.0 + np.sqrt(sum(b.inner(b.F0, b.F0) for b in blocks))
+    status = "MaxIterations"
+    gap = rp_norm = rd_norm = np.inf
+    best = (np.inf, x, tuple(Z), np.inf, np.inf, np.inf)
+    best_it = 0
+    it = 0
+    for it in range(1, max_iter + 1):
+        rp = [b.value(x) - Si for b, Si in zip(blocks, S)]                 # F(x) - S
+        Aty = sum(b.adjoint(Zi) for b, Zi in zip(blocks, Z))
+        rd = c - Aty
+        primal = float(c @ x)
+        dual = -sum(b.inner(b.F0, Zi) for b, Zi in zip(blocks, Z))
+        mu = sum(b.inner(Si, Zi) for b, Si, Zi in zip(blocks, S, Z)) / n_total
+        gap = abs(primal - dual) / (1.0 + abs(primal) + abs(dual))
+        rp_norm = np.sqrt(sum(b.inner(r, r) for b, r in zip(blocks, rp))) / norm_F0
+        rd_norm = np.linalg.norm(rd) / norm_c
+        if gap <= tol and rp_norm <= tol and rd_norm <= tol:
+            status = "Solved"
+            break
+        worst = max(gap, rp_norm, rd_norm)
+        if worst < best[0]:
+            best = (worst, x, tuple(Z), gap, rp_norm, rd_norm)
+        elif it - best_it > STALL and best[0] <= ALMOST * tol:
+            break
+        if worst <= best[0]:
+            best_it = it
+        # A dual ray: Z with sum tr(F_i Z) ~ 0 and sum tr(F0 Z) < 0 proves primal infeasibility.
+        f0z = -dual
+        if f0z < 0 and np.linalg.norm(Aty) <= INFEASIBLE_TOL * -f0z and it > 5:
+            status = "PrimalInfeasible"
+            break
+        try:
+            Sinv = [_inverse(Si) for Si in S]
+        except np.linalg.LinAlgError:
+            status = "NumericalError"
+            break
+        M = sum(b.schur(Si_inv, Zi) for b, Si_inv, Zi in zip(blocks, Sinv, Z))
+        M = 0.5 * (M + M.T)
+        try:
+            factor = linalg.cho_factor(M + 1e-14 * np.trace(M) / m * np.eye(m))
+        except linalg.LinAlgError:
+            status = "NumericalError"
+            break
+
+        def direction(sigma_mu, corrections):
+            rhs = -rd.copy()
+            for b, Zi, Si_inv, r, corr in zip(blocks, Z, Sinv, rp, corrections):
+                T = sigma_mu * Si_inv - Zi - Zi @ r @ Si_inv
+                if corr is not None:
+                    T = T - corr @ Si_inv
+                rhs += b.adjoint(T)
+            dx = linalg.cho_solve(factor, rhs)
+            dS, dZ = [], []
+            for b, Zi, Si_inv, r, corr in zip(blocks, Z, Sinv, rp, corrections):
+                dSi = (b.J @ dx).reshape(b.d, b.d) + r
+                T = sigma_mu * Si_inv - Zi - Zi @ dSi @ Si_inv
+                if corr is not None:
+                    T = T - corr @ Si_inv
+                dS.append(_herm(dSi))
+                dZ.append(_herm(T))
+            return dx, dS, dZ
+
+        def steps(dS, dZ):
+            ap = min([1.0] + [STEP * _max_step(Si, d) for Si, d in zip(S, dS)])
+            ad = min([1.0] + [STEP * _max_step(Zi, d) for Zi, d in zip(Z, dZ)])
+            return ap, ad
+
+        try:
+            dx, dS, dZ = direction(0.0, [None] * len(blocks))
+            ap, ad = steps(dS, dZ)
+            mu_aff = sum(blk.inner(Si + ap * a, Zi + ad * b)
+                         for blk, Si, a, Zi, b in zip(blocks, S, dS, Z, dZ)) / n_total
+            sigma = min(1.0, (mu_aff / mu) ** 3)
+            dx, dS, dZ = direction(sigma * mu, [b @ a for a, b in zip(dS, dZ)])
+            ap, ad = steps(dS, dZ)
+        except np.linalg.LinAlgError:
+            status = "NumericalError"
+            break
+        x = x + ap * dx
+        S = [Si + ap * d for Si, d in zip(S, dS)]
+        Z = [Zi + ad * d for Zi, d in zip(Z, dZ)]
+        S = [_herm(Si) for Si in S]
+        Z = [_herm(Zi) for Zi in Z]
+    if status not in ("Solved", "PrimalInfeasible") and best[0] <= ALMOST * max(tol, 1e-12):
+        # Stalled or stopped near the end (the dual side stagnates first): the best iterate,
+        # which the caller re-checks like any other.
+        status = "AlmostSolved"
+        _, x, Z, gap, rp_norm, rd_norm = best
+    Z = tuple(b.to_real(Zi) for b, Zi in zip(blocks, Z))
+    return IpmSolution(x, status, it, time.perf_counter() - start, Z, float(gap), float(rp_norm),
+                       float(rd_norm))
