@@ -42,7 +42,8 @@ from ...model.plant import Plant
 from ...model.region import Region
 from .blocks import region_blocks
 from .certificate import _certificate, closed_loop_h2_squared, closed_loop_hinf_norm
-from .solve import HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, solve_lmi
+from .solve import (HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, infeasibility_direct,
+                    solve_lmi)
 
 __all__ = ["closed_loop_h2_squared", "closed_loop_hinf_norm", "disturbance_matrix", "h2", "hinf", "lmi_region",
            "lqr_by_h2_lmi", "LmiProblem", "solve_lmi"]
@@ -66,8 +67,11 @@ def disturbance_matrix(plant: Plant, where: str) -> np.ndarray:
 
 def _to_design(spec, plant, box, result: LmiResult, region: Region, robust: bool, extra=None) -> Design:
     if result.status != "ok":
+        details = dict(extra or {}, region=region.describe())
+        if result.infeasibility is not None:
+            details["infeasibility"] = result.infeasibility
         return Design(name=spec.name, method=spec.method, plant=plant, status=result.status, solver=result.solver,
-                      message=result.message, details=dict(extra or {}, region=region.describe()))
+                      message=result.message, details=details)
     cert, details = _certificate(result, plant, box, region, robust)
     details.update(extra or {}, region=region.describe())
     if spec.method == "lmi-region" and result.cost is not None:
@@ -97,8 +101,10 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     """How far from feasible: the smallest s with every region block <= s I (Q between the
     floor and 1e4 times it), reported relative to the floor."""
     n, m = problem.B.shape
-    if n >= IPM_STATES:
-        value = _infeasibility_direct(problem)
+    if design.details.get("infeasibility") is not None:
+        value = design.details["infeasibility"]          # measured already by the direct path
+    elif n >= IPM_STATES:
+        value = infeasibility_direct(problem)
     else:
         value = _infeasibility_cvxpy(problem)
     details = dict(design.details, infeasibility=value)
@@ -125,30 +131,6 @@ def _infeasibility_cvxpy(problem: LmiProblem):
         return float(s.value) / Q_FLOOR if s.value is not None else None
     except cp.error.SolverError:
         return None
-
-
-def _infeasibility_direct(problem: LmiProblem):
-    """The same measure, assembled directly and solved by :mod:`.ipm`, in the balanced coordinates
-    (the bounds on Q are the original ones: ``Q~ >= c T^-2``)."""
-    from .blocks import stacked_block
-    from .clarabel import AffineLmi
-    from .solve import _Scaled
-
-    n, m = problem.B.shape
-    sc = _Scaled.of(problem)
-    lp = AffineLmi({"Q": (n, n), "W": (m, n), "s": ()}, ("Q",), batched=True)
-    low, high = sc.floor(Q_FLOOR), sc.floor(1e4 * Q_FLOOR)
-    lp.add_psd(lambda Q, W, s: Q - low)
-    lp.add_psd(lambda Q, W, s: high - Q)
-    for A in sc.A_vertices:
-        lp.add_psd_blocks(lambda Q, W, s, A=A: {k: s * np.eye(b.shape[-1]) - b for k, b in
-                                                region_blocks(A, sc.B, Q, W, problem.region, stacked_block).items()},
-                          dict.fromkeys(region_blocks(A, sc.B, np.eye(n), np.zeros((m, n)), problem.region,
-                                                      np.block), 0.0))
-    sol = lp.solve_ipm(lp.linear(lambda s, **v: s))
-    if sol.status not in ("Solved", "AlmostSolved"):
-        return None
-    return float(lp.unknowns(np.asarray(sol.x))["s"]) / Q_FLOOR
 
 
 def _performance_problem(plant, spec, box, objective):

@@ -196,7 +196,7 @@ class AffineLmi:
                                         [clarabel.PSDTriangleConeT(d) for d in self._cones], settings)
         return solver.solve()
 
-    def solve_ipm(self, cost: np.ndarray, tol: float = 1e-8, max_iter: int = 100):
+    def solve_ipm(self, cost: np.ndarray, tol: float = 1e-8, max_iter: int = 60):
         """The same problem by the Schur-complement interior-point method of :mod:`.ipm`
         (``x``, ``status`` in Clarabel's words, ``iterations``, ``solve_time``, and ``Z``)."""
         from .ipm import MIN_TOL, solve

@@ -160,7 +160,9 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
     for b in blocks:
         # S = Z = I: the problems come balanced (:func:`.solve.state_scaling`, unit input); SDPT3's
         # data-scaled start (10 and more) took 37-65 iterations where I takes 24-26.
-        S.append(np.eye(b.d, dtype=b.F0.dtype))
+        # A block whose constant part is large (a bound such as Q <= 1e4 Q_FLOOR) starts inside it.
+        eta = max(1.0, 2.0 * float(np.abs(np.linalg.eigvalsh(b.F0)).max(initial=0.0)))
+        S.append(eta * np.eye(b.d, dtype=b.F0.dtype))
         Z.append(np.eye(b.d, dtype=b.F0.dtype))
     n_total = sum(b.real_size for b in blocks)
     norm_c = 1.0 + np.linalg.norm(c)
@@ -239,7 +241,10 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
             sigma = min(1.0, (mu_aff / mu) ** 3)
             dx, dS, dZ = direction(sigma * mu, [b @ a for a, b in zip(dS, dZ)])
             ap, ad = steps(dS, dZ)
-        except np.linalg.LinAlgError:
+        except (np.linalg.LinAlgError, ValueError):     # a singular S or Z, or an overflow
+            status = "NumericalError"
+            break
+        if not (np.all(np.isfinite(dx)) and np.isfinite(ap) and np.isfinite(ad)):
             status = "NumericalError"
             break
         x = x + ap * dx

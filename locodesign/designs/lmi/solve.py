@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -35,6 +35,7 @@ class LmiResult:
     certificate: Certificate | None = None
     block_max_eig: dict = field(default_factory=dict)
     lyapunov_dual: np.ndarray | None = None
+    infeasibility: float | None = None   # the bounded-Q measure, when the direct path computed it
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,8 @@ def solve_lmi(problem: LmiProblem, tol: float = 1e-8) -> LmiResult:
 
 
 IPM_STATES = 10    # from this many states on (a train of 5 units) the LMIs go to :mod:`.ipm`
+GAIN_RANGE = 1e6   # ... and W~ by GAIN_RANGE times the ceiling of Q~ (balanced units)
+Q_RANGE = 1e4      # the fallback bounds Q between the floor and Q_RANGE times it, as the small-n measure
 
 
 def _use_ipm(problem: LmiProblem) -> bool:
@@ -148,6 +151,55 @@ def _use_ipm(problem: LmiProblem) -> bool:
 
 
 def _solve_direct(problem: LmiProblem, tol: float) -> LmiResult:
+    """:func:`_solve_direct_once`; for a region design whose IPM solve neither converged nor proved
+    infeasibility (a near-singular Q: the infimum of the gain is approached as cond Q grows), the
+    honest answer comes from the bounded problem ``Q_FLOOR I <= Q <= Q_RANGE Q_FLOOR I``: its
+    least largest block eigenvalue (:func:`infeasibility_direct`) is > 0 -- no certificate with
+    cond Q <= Q_RANGE exists, status "infeasible" -- or the bounded design is solved instead."""
+    result = _solve_direct_once(problem, tol)
+    if result.status != "failed" or not _use_ipm(problem) or problem.objective not in ("gain", "none"):
+        return result
+    measure = infeasibility_direct(problem, Q_RANGE)
+    if measure is not None and measure > 0:
+        return replace(result, status="infeasible", infeasibility=measure,
+                       message=f"{result.message}; with cond Q <= {Q_RANGE:g} (and ||W~|| <= {GAIN_RANGE:g} max Q~) "
+                               f"some region block keeps an eigenvalue >= {measure:.3g} x Q_FLOOR: infeasible")
+    bounded = _solve_direct_once(problem, tol, q_range=Q_RANGE)
+    if bounded.status == "ok":
+        return replace(bounded, message=f"solved with cond Q <= {Q_RANGE:g} after the unbounded solve ended in "
+                                        f"{result.solver.status}")
+    return replace(result, infeasibility=measure)
+
+
+def infeasibility_direct(problem: LmiProblem, q_range: float = 1e4):
+    """The smallest s with every region block <= s Q_FLOOR I over ``Q_FLOOR I <= Q <= q_range Q_FLOOR I``,
+    and ``||W~|| <= GAIN_RANGE max Q~``, assembled directly and solved by :mod:`.ipm` in the
+    balanced coordinates (> 0: infeasible in that range; None if the solve failed)."""
+    from .blocks import _t
+    from .clarabel import AffineLmi
+
+    n, m = problem.B.shape
+    sc = _Scaled.of(problem)
+    lp = AffineLmi({"Q": (n, n), "W": (m, n), "s": ()}, ("Q",), batched=True)
+    low, high = sc.floor(Q_FLOOR), sc.floor(q_range * Q_FLOOR)
+    lp.add_psd(lambda Q, W, s: Q - low)
+    lp.add_psd(lambda Q, W, s: high - Q)
+    # W bounded too (||W~|| <= GAIN_RANGE max Q~, so ||K~|| <= GAIN_RANGE q_range in the balanced units):
+    # otherwise the least s may be approached only as W -> infinity, and the iterates diverge.
+    w_max = GAIN_RANGE * float(np.diag(high).max())
+    lp.add_psd(lambda Q, W, s: stacked_block([[w_max * np.eye(m), W], [_t(W), w_max * np.eye(n)]]))
+    for A in sc.A_vertices:
+        names = region_blocks(A, sc.B, np.eye(n), np.zeros((m, n)), problem.region, np.block)
+        lp.add_psd_blocks(lambda Q, W, s, A=A: {k: s * np.eye(b.shape[-1]) - b for k, b in
+                                                region_blocks(A, sc.B, Q, W, problem.region, stacked_block).items()},
+                          dict.fromkeys(names, 0.0))
+    sol = lp.solve_ipm(lp.linear(lambda s, **v: s))
+    if sol.status not in ("Solved", "AlmostSolved"):
+        return None
+    return float(lp.unknowns(np.asarray(sol.x))["s"]) / Q_FLOOR
+
+
+def _solve_direct_once(problem: LmiProblem, tol: float, q_range: float | None = None) -> LmiResult:
     """Every LMI of the objective and the region, built by the numpy builders of :mod:`.blocks`
     on stacks of basis unknowns (coefficients kept sparse, :class:`.clarabel.AffineLmi`), solved
     by Clarabel or by :mod:`.ipm`, in the balanced coordinates of :class:`_Scaled`."""
@@ -176,6 +228,9 @@ def _solve_direct(problem: LmiProblem, tol: float) -> LmiResult:
     if objective in ("gain", "none"):
         floor = sc.floor(Q_FLOOR)
         lp.add_psd(lambda Q, W, **v: Q - floor)
+        if q_range is not None:
+            ceiling = sc.floor(q_range * Q_FLOOR)
+            lp.add_psd(lambda Q, W, **v: ceiling - Q)
     elif objective == "hinf" and problem.gamma is not None:
         unit = sc.floor(1.0)
         lp.add_psd(lambda Q, W, g: Q - g * unit)
