@@ -31,6 +31,7 @@ import numpy as np
 from scipy import linalg, sparse
 
 STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
+REFINE = 2           # refinement steps of each Newton direction
 MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
 STALL = 5            # iterations without a better worst-of(gap, residuals) before stopping
 ALMOST = 1e3         # a stalled iterate within ALMOST * tol is "AlmostSolved" (Clarabel's reduced tolerances)
@@ -144,13 +145,29 @@ def _max_step(X, dX):
     return np.inf if lam >= 0 else -1.0 / lam
 
 
-def _inverse(X):
-    Li = linalg.solve_triangular(np.linalg.cholesky(X), np.eye(len(X)), lower=True)
+def _inverse(L):
+    """``S^-1`` from the Cholesky factor L of S."""
+    Li = linalg.solve_triangular(L, np.eye(len(L)), lower=True)
     return Li.conj().T @ Li
 
 
-def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
-    """Solve ``min c'x`` s.t. every ``F0 + mat(J x)`` of ``blocks`` (pairs ``(F0, J)``) is PSD."""
+def _dual_step(L, Z, dS, corr, sigma_mu):
+    """HKM: ``sigma mu S^-1 - Z - (Z dS + corr) S^-1`` (corr: Mehrotra's ``dZ_aff dS_aff``)."""
+    X = sigma_mu * np.eye(len(Z)) - Z @ dS
+    if corr is not None:
+        X = X - corr
+    return _right_solve(L, X) - Z
+
+
+def _right_solve(L, X):
+    """``X S^-1`` by two triangular solves with the factor L of S (not by the explicit inverse,
+    whose rounding, ~eps ||S^-1|| with ||S^-1|| ~ 1e11 near the end, stalls the dual residual)."""
+    return linalg.cho_solve((L, True), X.conj().T).conj().T
+
+
+def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSolution:
+    """Solve ``min c'x`` s.t. every ``F0 + mat(J x)`` of ``blocks`` (pairs ``(F0, J)``) is PSD;
+    ``log(iteration, dict)`` if given is called with the figures of every iteration."""
     start = time.perf_counter()
     blocks = [_Block(F0, J) for F0, J in blocks]
     c = np.asarray(c, dtype=float)
@@ -182,6 +199,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
         gap = abs(primal - dual) / (1.0 + abs(primal) + abs(dual))
         rp_norm = np.sqrt(sum(b.inner(r, r) for b, r in zip(blocks, rp))) / norm_F0
         rd_norm = np.linalg.norm(rd) / norm_c
+        if log is not None:
+            log(it, {"primal": primal, "dual": dual, "gap": gap, "rp": rp_norm, "rd": rd_norm, "mu": mu})
         if gap <= tol and rp_norm <= tol and rd_norm <= tol:
             status = "Solved"
             break
@@ -198,7 +217,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
             status = "PrimalInfeasible"
             break
         try:
-            Sinv = [_inverse(Si) for Si in S]
+            chol = [np.linalg.cholesky(Si) for Si in S]
+            Sinv = [_inverse(L) for L in chol]
         except np.linalg.LinAlgError:
             status = "NumericalError"
             break
@@ -212,20 +232,27 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
 
         def direction(sigma_mu, corrections):
             rhs = -rd.copy()
-            for b, Zi, Si_inv, r, corr in zip(blocks, Z, Sinv, rp, corrections):
-                T = sigma_mu * Si_inv - Zi - Zi @ r @ Si_inv
-                if corr is not None:
-                    T = T - corr @ Si_inv
-                rhs += b.adjoint(T)
+            for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
+                rhs += b.adjoint(_dual_step(L, Zi, r, corr, sigma_mu))
             dx = linalg.cho_solve(factor, rhs)
-            dS, dZ = [], []
-            for b, Zi, Si_inv, r, corr in zip(blocks, Z, Sinv, rp, corrections):
-                dSi = (b.J @ dx).reshape(b.d, b.d) + r
-                T = sigma_mu * Si_inv - Zi - Zi @ dSi @ Si_inv
-                if corr is not None:
-                    T = T - corr @ Si_inv
-                dS.append(_herm(dSi))
-                dZ.append(_herm(T))
+
+            def recover(dx):
+                dS, dZ = [], []
+                for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
+                    dSi = (b.J @ dx).reshape(b.d, b.d) + r
+                    dS.append(_herm(dSi))
+                    dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
+                return dS, dZ
+
+            dS, dZ = recover(dx)
+            # Iterative refinement against the operator itself, not the rounded M: near the end M
+            # is ill-conditioned (cond 1e12 and more) and the dual residual otherwise stalls at ~3e-8.
+            for _ in range(REFINE):
+                error = rd - sum(b.adjoint(d) for b, d in zip(blocks, dZ))
+                if np.linalg.norm(error) <= 1e-3 * tol * norm_c:
+                    break
+                dx = dx - linalg.cho_solve(factor, error)
+                dS, dZ = recover(dx)
             return dx, dS, dZ
 
         def steps(dS, dZ):
@@ -247,6 +274,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100) -> IpmSolution:
         if not (np.all(np.isfinite(dx)) and np.isfinite(ap) and np.isfinite(ad)):
             status = "NumericalError"
             break
+        if log is not None:
+            log(it, {"step_primal": ap, "step_dual": ad, "sigma": sigma})
         x = x + ap * dx
         S = [Si + ap * d for Si, d in zip(S, dS)]
         Z = [Zi + ad * d for Zi, d in zip(Z, dZ)]
