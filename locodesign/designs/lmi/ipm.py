@@ -89,6 +89,7 @@ class _Block:
         self.JH = J.conj().T.tocsr()
         JT = J.T.tocsc()
         self.row_blocks = [JT[:, p * d:(p + 1) * d].tocsr() for p in range(d)]   # J_p^T: (n_x, d) each
+        self._work = None
         m = J.shape[1]
         coo = J.tocoo()
         r, c = np.divmod(coo.row, d)
@@ -118,13 +119,19 @@ class _Block:
         """``[tr(F_i Z F_k S^-1)]_ik = J^H (S^-T (x) Z) J``, with ``(S^-T (x) Z) J`` built in the
         layout the last sparse product reads (``(d*d, n_x)``, the unknown's index fastest), so no
         large array is ever transposed: ``U_p = (J_p^T S^-1)^T`` for each block row p of J (a
-        sparse product and a transpose small enough for the cache), then one GEMM ``Z [U_1 ...]``."""
+        sparse product and a transpose small enough for the cache), then one GEMM ``Z [U_1 ...]``.
+        The two (d, d, n_x) work arrays are kept between iterations (no page faults)."""
         m, d = self.J.shape[1], self.d
-        U = np.empty((d, d, m), dtype=np.result_type(Sinv, self.J.dtype))
+        if self._work is None:
+            dtype = np.result_type(Sinv, self.J.dtype)
+            self._work = (np.empty((d, d, m), dtype=dtype), np.empty((d, d * m), dtype=dtype))
+        U, H = self._work
         for p, Jp in enumerate(self.row_blocks):
-            U[p] = (Jp @ Sinv).T                                 # U[p, c, k] = sum_q F_k[p, q] S^-1[q, c]
-        H = Z @ U.reshape(d, d * m)                               # H[r, (c, k)] = (Z F_k S^-1)[r, c]
-        return self.weight * np.real(self.JH @ H.reshape(d * d, m))   # <F_i, Z F_k S^-1>
+            U[p] = (Jp @ Sinv).T                                  # U[p, c, k] = sum_q F_k[p, q] S^-1[q, c]
+        np.matmul(Z, U.reshape(d, d * m), out=H)                  # H[r, (c, k)] = (Z F_k S^-1)[r, c]
+        M = self.JH @ H.reshape(d * d, m)                         # <F_i, Z F_k S^-1>
+        M = M.real if self.weight == 1.0 else self.weight * M.real
+        return M
 
     def to_real(self, X):
         """The real block of a Hermitian ``A + iB``: ``[[A, -B], [B, A]]`` (X itself when real)."""

@@ -1,6 +1,9 @@
-"""Building and solving the LMIs with Clarabel: directly for region designs (:mod:`.clarabel`),
-through CVXPY for H2 and H-infinity (and region designs with ``modeler = "cvxpy"``, the reference),
-and the numpy re-evaluation of every block with the solver's matrices."""
+"""Building and solving the LMIs: assembled directly (:mod:`.clarabel`) for region designs and for
+every design of a train (10 states and more), solved there by Clarabel or, from 10 states on, by
+the Schur-complement interior-point method of :mod:`.ipm`; through CVXPY for small H2 and
+H-infinity designs (and region designs with ``modeler = "cvxpy"``, the reference).  Every solver
+works in the balanced coordinates of :func:`state_scaling`; the numpy re-evaluation of every block
+is done with the solver's matrices mapped back to the problem's own coordinates."""
 
 from __future__ import annotations
 
@@ -129,14 +132,15 @@ def _performance_matrices(Qx, R, n, m):
 def solve_lmi(problem: LmiProblem, tol: float = 1e-8) -> LmiResult:
     """Build and solve; re-check in numpy.
 
-    Region designs (``modeler = "direct"``) and every design of :data:`IPM_STATES` states or more
-    are assembled directly (:mod:`.clarabel`); small ones go to Clarabel, larger ones to the
-    Schur-complement interior-point method of :mod:`.ipm` (``problem.backend`` forces one).  Small
-    H2 / H-infinity designs, and region designs with ``modeler = "cvxpy"``, go through CVXPY.
+    Region designs (``modeler = "direct"``) and every H2 / H-infinity design of :data:`IPM_STATES`
+    states or more are assembled directly (:mod:`.clarabel`); small ones go to Clarabel, larger ones
+    to the Schur-complement interior-point method of :mod:`.ipm` (``problem.backend`` forces one).
+    Small H2 / H-infinity designs, and region designs with ``modeler = "cvxpy"`` (the reference),
+    go through CVXPY.
     """
     n = problem.B.shape[0]
-    if problem.backend == "cvxpy" or (problem.backend == "auto" and n < IPM_STATES and (
-            problem.objective in ("h2", "hinf") or problem.modeler == "cvxpy")):
+    if problem.backend == "cvxpy" or (problem.backend == "auto" and (
+            problem.modeler == "cvxpy" or (n < IPM_STATES and problem.objective in ("h2", "hinf")))):
         return _solve_with_cvxpy(problem, tol)
     return _solve_direct(problem, tol)
 
