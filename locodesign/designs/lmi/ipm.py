@@ -33,7 +33,8 @@ from scipy import linalg, sparse
 STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
 REFINE = 2           # refinement steps of each Newton direction
 MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
-STALL = 5            # iterations without a better worst-of(gap, residuals) before stopping
+STALL = 2            # iterations without progress (worst of gap and residuals down by PROGRESS) ...
+PROGRESS = 0.5       # ... before a run within ALMOST * tol stops
 ALMOST = 1e3         # a stalled iterate within ALMOST * tol is "AlmostSolved" (Clarabel's reduced tolerances)
 INFEASIBLE_TOL = 1e-8  # a dual ray is a certificate when |sum tr(F_i Z)| <= this * (-sum tr(F_0 Z))
 
@@ -194,7 +195,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
     status = "MaxIterations"
     gap = rp_norm = rd_norm = np.inf
     best = (np.inf, x, tuple(Z), np.inf, np.inf, np.inf)
-    best_it = 0
+    best_it, progress = 0, np.inf
     it = 0
     for it in range(1, max_iter + 1):
         rp = [b.value(x) - Si for b, Si in zip(blocks, S)]                 # F(x) - S
@@ -212,12 +213,12 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             status = "Solved"
             break
         worst = max(gap, rp_norm, rd_norm)
+        if worst < PROGRESS * progress:
+            progress, best_it = worst, it
         if worst < best[0]:
             best = (worst, x, tuple(Z), gap, rp_norm, rd_norm)
-        elif it - best_it > STALL and best[0] <= ALMOST * tol:
+        if it - best_it > STALL and best[0] <= ALMOST * tol:
             break
-        if worst <= best[0]:
-            best_it = it
         # A dual ray: Z with sum tr(F_i Z) ~ 0 and sum tr(F0 Z) < 0 proves primal infeasibility.
         f0z = -dual
         if f0z < 0 and np.linalg.norm(Aty) <= INFEASIBLE_TOL * -f0z and it > 5:
