@@ -8,7 +8,8 @@ import pytest
 from scipy.linalg import solve_continuous_are
 
 import locodesign as ld
-from locodesign.designs.lmi import LmiProblem, closed_loop_hinf_norm, disturbance_matrix, h2, hinf, lmi_region, solve_lmi
+from locodesign.designs.lmi import (LmiProblem, closed_loop_hinf_norm, disturbance_matrix, h2, hinf, lmi_region,
+                                    solve_lmi)
 from locodesign.model.region import Region
 from locodesign.problem import H2Spec, HinfSpec, LmiRegionSpec
 
@@ -73,7 +74,8 @@ def test_robust_region_on_twenty_units():
 def test_ipm_and_clarabel_reach_the_same_least_gain():
     plant = train(5, "both")
     v = BOX.vertices()
-    problem = LmiProblem(plant.A_at(v[:, 0], v[:, 1]), np.asarray(plant.B), Region(alpha=ALPHA, min_damping=MIN_DAMPING))
+    region = Region(alpha=ALPHA, min_damping=MIN_DAMPING)
+    problem = LmiProblem(plant.A_at(v[:, 0], v[:, 1]), np.asarray(plant.B), region)
     a = solve_lmi(replace(problem, backend="ipm"))
     b = solve_lmi(replace(problem, backend="clarabel"))
     assert a.status == b.status == "ok"
@@ -91,7 +93,8 @@ def test_positions_in_millimetres_give_a_gain_per_millimetre():
     D = np.where(np.arange(plant.n_states) % 2 == 0, 1e-3, 1.0)
     region = Region(alpha=ALPHA, min_damping=MIN_DAMPING)
     base = solve_lmi(LmiProblem(Av, np.asarray(plant.B), region, "none"))
-    mm = solve_lmi(LmiProblem(Av * D[None, None, :] / D[None, :, None], np.asarray(plant.B) / D[:, None], region, "none"))
+    Av_mm = Av * D[None, None, :] / D[None, :, None]
+    mm = solve_lmi(LmiProblem(Av_mm, np.asarray(plant.B) / D[:, None], region, "none"))
     assert base.status == mm.status == "ok"
     assert_poles_in_region(plant, base.K, v, ALPHA, MIN_DAMPING)
     assert_poles_in_region(plant, mm.K / D[None, :], v, ALPHA, MIN_DAMPING)

@@ -21,8 +21,8 @@ A is affine in (mu, k), so imposing every LMI at the four vertex matrices with
 one (Q, W) makes it hold on the whole box (quadratic D-stability / guaranteed
 cost).  Strict inequalities are imposed as ``<= -eps I`` with ``Q >= I``
 fixing the scale, and the input is scaled by ``1/max|B|`` so that the problem
-is well conditioned (B ~ 0.02 in newtons); the states are balanced by a diagonal
-``x = T x~`` (:func:`.solve.state_scaling`: positions in units of velocity / omega),
+is well conditioned (B ~ 0.02 in newtons); from 10 states on the states are balanced by a
+diagonal ``x = T x~`` (:func:`.solve.state_scaling`: positions in units of velocity / omega),
 an exact change of coordinates undone on K, Q, W and the multipliers.  Every block
 is built symmetric with ``cp.bmat``.  Trains of 5 units and more (10 states) are
 solved by the interior-point method of :mod:`.ipm`, whose Schur complement uses the

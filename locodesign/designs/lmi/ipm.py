@@ -14,12 +14,15 @@ Rendl, Vanderbei & Wolkowicz 1996; Kojima, Shindoh & Hara 1997; Monteiro 1997)::
     M_ik = sum_j tr(F_ji Z_j F_jk S_j^-1)            (n_x x n_x, dense, Cholesky)
 
 formed from the sparse F_ji (each a handful of entries: the chain's A has three per row)
-with one sparse product and one batched dense product per block, O(n_x d^3) in all, as
-SDPA and SDPT3 do.  Infeasible start, Mehrotra predictor-corrector, separate primal and
-dual step lengths (Todd, Toh & Tutuncu 1998).  Infeasibility is a status, not an
-exception: a dual direction ``Z >= 0`` with ``sum_j tr(F_ji Z_j) ~ 0`` and
-``sum_j tr(F_j0 Z_j) < 0`` proves that no x makes every block PSD, and it is
-re-checked in numpy before it is reported.
+with d small sparse products and one GEMM per block, O(n_x d^3) in all, as SDPA and
+SDPT3 form theirs.  A block that is the real form of a Hermitian matrix (the sector LMI)
+is solved as that n x n Hermitian matrix.  Infeasible start (S = Z = I: the problems come
+balanced), Mehrotra predictor-corrector, separate primal and dual step lengths (Todd, Toh
+& Tutuncu 1998), up to REFINE refinements of each direction against the operator.  Infeasibility
+is a status, not an exception: "PrimalInfeasible" when the dual iterate is a ray
+(``Z >= 0``, ``|sum_j tr(F_ji Z_j)| <= INFEASIBLE_TOL (-sum_j tr(F_j0 Z_j))``); a run
+that ends otherwise is "MaxIterations" or "NumericalError", and the caller
+(:func:`.solve._solve_direct`) settles a region design on the bounded problem.
 """
 
 from __future__ import annotations

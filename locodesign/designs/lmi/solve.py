@@ -1,9 +1,9 @@
 """Building and solving the LMIs: assembled directly (:mod:`.clarabel`) for region designs and for
 every design of a train (10 states and more), solved there by Clarabel or, from 10 states on, by
 the Schur-complement interior-point method of :mod:`.ipm`; through CVXPY for small H2 and
-H-infinity designs (and region designs with ``modeler = "cvxpy"``, the reference).  Every solver
-works in the balanced coordinates of :func:`state_scaling`; the numpy re-evaluation of every block
-is done with the solver's matrices mapped back to the problem's own coordinates."""
+H-infinity designs (and region designs with ``modeler = "cvxpy"``, the reference).  From 10 states
+on every solver works in the balanced coordinates of :func:`state_scaling`; the numpy re-evaluation
+of every block is done with the solver's matrices mapped back to the problem's own coordinates."""
 
 from __future__ import annotations
 
@@ -54,7 +54,7 @@ class LmiProblem:
     R: np.ndarray | None = None
     gamma: float | None = None        # hinf only: fix gamma and maximise min eig(Q) instead
     modeler: str = "direct"           # region designs: "direct" (Clarabel, lmi_direct) or "cvxpy"
-    scaling: bool = True              # solve in balanced state coordinates (:func:`state_scaling`)
+    scaling: bool = True              # 10 states and more: balanced coordinates (:func:`state_scaling`)
     backend: str = "auto"             # "auto" | "clarabel" (direct) | "ipm" (direct) | "cvxpy"
 
 
@@ -91,7 +91,10 @@ class _Scaled:
     @classmethod
     def of(cls, problem: "LmiProblem") -> "_Scaled":
         Av = np.asarray(problem.A_vertices, dtype=float)
-        T = state_scaling(Av, problem.scaling)
+        # Trains only: on the paper's 4 states the balancing ([2, 1, 2, 1]) buys nothing and moves
+        # the robust H-infinity gain by ~2e-4 (the suboptimal solve's Q is not unique), which the
+        # margins that test_margins.py quotes from python-control to 5 digits would see.
+        T = state_scaling(Av, problem.scaling and Av.shape[-1] >= IPM_STATES)
         n, m = problem.B.shape
         Bt = problem.B / T[:, None]
         scale = 1.0 / np.abs(Bt).max()
