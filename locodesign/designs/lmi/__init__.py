@@ -21,8 +21,14 @@ A is affine in (mu, k), so imposing every LMI at the four vertex matrices with
 one (Q, W) makes it hold on the whole box (quadratic D-stability / guaranteed
 cost).  Strict inequalities are imposed as ``<= -eps I`` with ``Q >= I``
 fixing the scale, and the input is scaled by ``1/max|B|`` so that the problem
-is well conditioned (B ~ 0.02 in newtons).  Every block is built symmetric
-with ``cp.bmat``.
+is well conditioned (B ~ 0.02 in newtons); from 10 states on the states are balanced by a
+diagonal ``x = T x~`` (:func:`.solve.state_scaling`: positions in units of velocity / omega),
+an exact change of coordinates undone on K, Q, W and the multipliers.  Every block
+is built symmetric with ``cp.bmat``.  Trains of 5 units and more (10 states) are
+solved by the interior-point method of :mod:`.ipm`, whose Schur complement uses the
+sparsity of the chain; a region solve that neither converges nor proves
+infeasibility is settled on the bounded problem (``Q <= 1e4 Q_FLOOR``): "infeasible"
+with its measure, or the bounded design.
 
 The certificate never trusts the solver's status: the same blocks are
 re-evaluated in numpy with the returned (Q, W) (largest eigenvalue of each),
@@ -42,7 +48,8 @@ from ...model.plant import Plant
 from ...model.region import Region
 from .blocks import region_blocks
 from .certificate import _certificate, closed_loop_h2_squared, closed_loop_hinf_norm
-from .solve import HINF_RELAX, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, solve_lmi
+from .solve import (HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, infeasibility_direct,
+                    solve_lmi)
 
 __all__ = ["closed_loop_h2_squared", "closed_loop_hinf_norm", "disturbance_matrix", "h2", "hinf", "lmi_region",
            "lqr_by_h2_lmi", "LmiProblem", "solve_lmi"]
@@ -66,8 +73,11 @@ def disturbance_matrix(plant: Plant, where: str) -> np.ndarray:
 
 def _to_design(spec, plant, box, result: LmiResult, region: Region, robust: bool, extra=None) -> Design:
     if result.status != "ok":
+        details = dict(extra or {}, region=region.describe())
+        if result.infeasibility is not None:
+            details["infeasibility"] = result.infeasibility
         return Design(name=spec.name, method=spec.method, plant=plant, status=result.status, solver=result.solver,
-                      message=result.message, details=dict(extra or {}, region=region.describe()))
+                      message=result.message, details=details)
     cert, details = _certificate(result, plant, box, region, robust)
     details.update(extra or {}, region=region.describe())
     if spec.method == "lmi-region" and result.cost is not None:
@@ -96,6 +106,20 @@ def lmi_region(plant: Plant, spec, box=None) -> Design:
 def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     """How far from feasible: the smallest s with every region block <= s I (Q between the
     floor and 1e4 times it), reported relative to the floor."""
+    n, m = problem.B.shape
+    if design.details.get("infeasibility") is not None:
+        value = design.details["infeasibility"]          # measured already by the direct path
+    elif n >= IPM_STATES:
+        value = infeasibility_direct(problem)
+    else:
+        value = _infeasibility_cvxpy(problem)
+    details = dict(design.details, infeasibility=value)
+    message = design.message + (f"; smallest achievable largest LMI eigenvalue {value:.3g} (> 0: infeasible)"
+                                if value is not None else "")
+    return replace(design, K=None, certificate=None, message=message, details=details)
+
+
+def _infeasibility_cvxpy(problem: LmiProblem):
     import cvxpy as cp
 
     n, m = problem.B.shape
@@ -110,13 +134,9 @@ def _with_infeasibility(design: Design, problem: LmiProblem) -> Design:
     try:
         prob = cp.Problem(cp.Minimize(s), cons)
         prob.solve(solver=cp.CLARABEL)
-        value = float(s.value) / Q_FLOOR if s.value is not None else None
+        return float(s.value) / Q_FLOOR if s.value is not None else None
     except cp.error.SolverError:
-        value = None
-    details = dict(design.details, infeasibility=value)
-    message = design.message + (f"; smallest achievable largest LMI eigenvalue {value:.3g} (> 0: infeasible)"
-                                if value is not None else "")
-    return replace(design, K=None, certificate=None, message=message, details=details)
+        return None
 
 
 def _performance_problem(plant, spec, box, objective):
@@ -143,7 +163,7 @@ def h2(plant: Plant, spec, box=None) -> Design:
     problem, region = _performance_problem(plant, spec, box, "h2")
     result = solve_lmi(problem, tol=1e-10)
     extra = {"robust": spec.robust}
-    if result.status == "ok" and region.empty_spec and not spec.robust:
+    if result.status == "ok" and region.empty_spec and not spec.robust and result.lyapunov_dual is not None:
         # Pure nominal H2: the optimal gain is R^-1 B'P with P the multiplier of the
         # Lyapunov inequality, 1e3-1e4 times more accurate than the primal W Q^-1.
         K_dual = np.linalg.solve(problem.R, plant.B.T @ result.lyapunov_dual)
@@ -207,7 +227,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     from ...analysis.riccati import lyapunov
     from .._riccati_check import riccati_certificate
 
-    problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R)
+    problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R, backend="cvxpy")
     for tol in (1e-10, 1e-12):
         result = solve_lmi(problem, tol=tol)
         if result.status != "ok":
