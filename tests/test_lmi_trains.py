@@ -206,3 +206,28 @@ def test_robust_h2_and_hinf_on_ten_units():
         assert d.status == "ok" and d.certificate.passed
         assert np.linalg.eigvals(plant.A_at(BOX.vertices()[:, 0], BOX.vertices()[:, 1])
                                  - (plant.B @ d.K)[None]).real.max() < 0
+
+
+def test_robust_region_holds_for_the_empty_and_the_loaded_train():
+    """[uncertainty] mass: the LMIs are imposed at the box's vertices for the nominal train and for
+    the load scenarios (car 1 empty at 20 kg, loaded at 30 kg); checked here for each of those trains."""
+    from locodesign.model.uncertainty import Box, LoadRange
+
+    plant = train(3, "head")
+    box = Box(BOX.mu, BOX.k, (LoadRange(1, 1, 20.0, 30.0),))
+    d = lmi_region(plant, region_spec(), box)
+    assert d.status == "ok" and d.certificate.passed, d.message
+    assert d.details["load_scenarios"] == ["every load range empty", "every load range loaded"]
+    points = np.vstack([BOX.vertices(), BOX.sample(200, seed=3)])
+    for car in (20.0, 30.0):
+        loaded = plant.with_parameters(masses=[plant.masses[0], car, plant.masses[2]])
+        assert_poles_in_region(loaded, d.K, points, ALPHA, MIN_DAMPING)
+
+
+def test_a_load_on_a_locomotive_is_refused_by_the_lmi_designs():
+    from locodesign.errors import ProblemError
+    from locodesign.model.uncertainty import Box, LoadRange
+
+    box = Box(BOX.mu, BOX.k, (LoadRange(0, 1, 20.0, 30.0),))
+    with pytest.raises(ProblemError, match="powered unit"):
+        lmi_region(train(3, "head"), region_spec(), box)

@@ -13,6 +13,8 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import ProblemError
+
 DENSE_SIDE = 41
 DENSE_RANDOM = 2000
 DENSE_SEED = 1
@@ -69,3 +71,14 @@ def dense_box_check(plant, K: np.ndarray | None, box, score: Callable[[np.ndarra
     values = np.asarray(score(eig), dtype=float)
     i = int(np.argmax(values))
     return BoxCheck(float(values[i]), float(pts[i, 0]), float(pts[i, 1]), len(pts), n_side, n_random, seed)
+
+
+def load_plants(plant, box) -> list:
+    """The nominal train and its load scenarios; a load on a powered unit would change B, which
+    the LMIs take as fixed, so it is refused."""
+    powered = set(plant.powered)
+    for load in box.loads:
+        if powered & set(range(load.first, load.last + 1)):
+            raise ProblemError(f"units [{load.first}, {load.last}] include a powered unit: LMI designs take "
+                               "uncertain loads on unpowered units only (B is fixed)", key="uncertainty.mass")
+    return [plant] + [plant.with_parameters(masses=m) for m in box.load_scenarios(plant.masses)]

@@ -47,6 +47,7 @@ from ...errors import ProblemError
 from ...model.plant import Plant
 from ...model.region import Region
 from .blocks import region_blocks
+from .._box_check import load_plants
 from .certificate import _certificate, closed_loop_h2_squared, closed_loop_hinf_norm
 from .solve import (HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, infeasibility_direct,
                     solve_lmi)
@@ -56,12 +57,16 @@ __all__ = ["closed_loop_h2_squared", "closed_loop_hinf_norm", "disturbance_matri
 
 
 def _vertices(plant: Plant, box, robust: bool) -> np.ndarray:
+    """The vertex matrices the LMIs are imposed at: ``A(mu, k)`` at the box's corners, for the
+    nominal train and for each load scenario (:meth:`Box.load_scenarios`: A is affine in mu and
+    k, so each train is guaranteed over the whole box; loads between the scenarios are not)."""
     if robust and box is None:
         raise ProblemError("robust = true needs an [uncertainty] box", key="robust")
-    if robust:
-        v = box.vertices()
-        return plant.A_at(v[:, 0], v[:, 1])
-    return np.asarray(plant.A)[None]
+    if not robust:
+        return np.asarray(plant.A)[None]
+    v = box.vertices()
+    return np.concatenate([p.A_at(v[:, 0], v[:, 1]) for p in load_plants(plant, box)])
+
 
 
 def disturbance_matrix(plant: Plant, where: str) -> np.ndarray:

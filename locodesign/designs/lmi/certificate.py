@@ -9,7 +9,7 @@ import numpy as np
 from ...design import Certificate
 from ...model.plant import Plant
 from ...model.region import REGION_TOL, Region
-from .._box_check import dense_box_check
+from .._box_check import dense_box_check, load_plants
 from .blocks import NON_STRICT
 from .solve import LMI_TOL, LmiResult, _performance_matrices, blocks_hold
 
@@ -29,10 +29,18 @@ def _certificate(result: LmiResult, plant: Plant, box, region: Region, robust: b
         details["worst_case"] = checked.as_dict("region_margin")
         if robust:
             passed = passed and checked.worst <= REGION_TOL
+        if robust and box.loads:   # the load scenarios the LMIs were imposed for, each over its box
+            loaded = [dense_box_check(p, result.K, box, lambda eig: region.margin(eig).max(axis=1))
+                      for p in load_plants(plant, box)[1:]]
+            checks["load_scenarios_worst_region_margin"] = max(c.worst for c in loaded)
+            details["load_scenarios"] = ["every load range empty", "every load range loaded"]
+            passed = passed and checks["load_scenarios_worst_region_margin"] <= REGION_TOL
     notes = ("LMI blocks re-evaluated in numpy with the returned Q, W (largest eigenvalue: < 0 for strict "
              f"blocks, <= {LMI_TOL:g} for the H2 ones); "
              f"closed-loop poles checked against the region ({region.describe()}, margin <= {REGION_TOL:g}) at "
-             "the nominal plant" + (f" and at {checked.described}" if checked is not None else ""))
+             "the nominal plant" + (f" and at {checked.described}" if checked is not None else "")
+             + (", for the nominal train and both load scenarios (empty, loaded)" if robust and box is not None
+                and box.loads else ""))
     return Certificate("lmi", bool(passed), checks, LMI_TOL, notes), details
 
 
