@@ -27,6 +27,7 @@ from ..errors import ProblemError
 from ..model.plant import Plant
 from ..model.uncertainty import Box
 from .messages import first_error
+from .route import build_train
 from .specs import (REGISTRY, DesignSpec, H2Spec, HinfSpec, LmiRegionSpec, LqrSpec, MpcSpec, OpenLoopSpec,
                     OutputFeedbackSpec, PlaceSpec, PlantSpec, RobustPlaceSpec, SimulationSpec, SweepSpec,
                     UncertaintySpec, methods, problem_model, register, unregister)
@@ -48,6 +49,9 @@ class Problem:
     box: Box | None = None
     sweep: SweepSpec | None = None
     path: str | None = None
+    train: Any = None
+    """The real train over the route (:class:`~locodesign.model.nonlinear.NonlinearTrain`) when the
+    file has [route], [resistance] or [couplers]; then ``plant`` is its linearisation at the cruise speed."""
 
     def design_spec(self, name: str):
         for spec in self.designs:
@@ -124,9 +128,10 @@ def problem_from_dict(data: dict, path: str | None = None) -> Problem:
     if spec.sensors is not None:
         plant = _with_sensors(plant, spec.sensors)
     box = spec.uncertainty.build() if spec.uncertainty else None
+    plant, train = build_train(spec, plant)
     _check_against_plant(spec, plant)
     _check_run_sizes(spec)
-    return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path)
+    return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path, train)
 
 
 def _check_sizes(value, key: str) -> None:

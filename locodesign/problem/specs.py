@@ -325,7 +325,8 @@ def problem_model() -> type[Spec]:
                         plant=(PlantSpec, PlantSpec()), uncertainty=(UncertaintySpec | None, None),
                         sensors=(SensorsSpec | None, None),
                         design=(list[design], []), simulation=(SimulationSpec, SimulationSpec()),
-                        sweep=(SweepSpec | None, None))
+                        sweep=(SweepSpec | None, None),
+                        **{name: (cls | None, None) for name, cls in _ROUTE_SECTIONS.items()})
 
 
 class ObserverPolesSpec(Spec):
@@ -677,3 +678,9 @@ class MpcSpec(DesignSpec):
             raise ProblemError(f"the steady traction at v_ref = {self.v_ref} m/s, shared by R, is "
                                f"{[round(float(f), 4) for f in share]} N, outside the limits of a powered unit "
                                "(R sets how the units share it)", key=f"{where}.R")
+
+
+# The track and the real train (issue 14): [route], [resistance], [couplers], declared in .route.
+from .route import SECTIONS as _ROUTE_SECTIONS  # noqa: E402  (they subclass Spec, defined above)
+
+SECTIONS.update(_ROUTE_SECTIONS)
