@@ -28,7 +28,7 @@ its modal table is that of the linear gain it applies when no limit is active.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 from scipy.linalg import expm
@@ -89,6 +89,9 @@ class Evaluation:
     message: str = ""
     task: tuple = ()
     timings: Mapping[str, float] = field(default_factory=dict)
+    route: Any = None
+    """The run over the route on the nonlinear train (:class:`~locodesign.analysis.route_run.RouteRun`),
+    when the problem has one."""
 
     @property
     def reason(self) -> str:
@@ -121,7 +124,7 @@ class Evaluation:
 @one_blas_thread
 def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float = 60.0,
              band: float = 0.02, dt: float | None = None, detail: bool = True, grade: float = 0.0,
-             box=None, progress=None) -> Evaluation:
+             box=None, progress=None, train=None) -> Evaluation:
     """Evaluate a design on ``plant`` (default: the plant it was designed for).
 
     Parameters
@@ -147,6 +150,10 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         not reach v_ref at a vertex where the force limits can hold it.
     progress : callable, optional
         ``progress(done, total)`` in closed-loop steps, for the runs of an MPC design.
+    train : NonlinearTrain, optional
+        Also drive the design over ``train.route`` on this nonlinear train
+        (:func:`locodesign.analysis.route_run.run_route`): its ``route_*`` metrics join the others,
+        and a run that is not ok (``"speed-limit"``, ``"missed"``, ``"failed"``) is the status.
 
     Returns
     -------
@@ -178,13 +185,23 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
         margins = loop_margins(plant.A, plant.B, design.K)
     if margins is not None:
         metrics.update(gain_margin_db=margins.gain_margin_db, phase_margin_deg=margins.phase_margin_deg)
+    route = None
+    if train is not None:
+        from .analysis.route_run import drives, run_route
+
+        if drives(design):
+            route = run_route(design, train, progress)
+            metrics.update(route.metrics)
+            if route.status != "ok":
+                status = status if status != "ok" else route.status
+                message = "; ".join(filter(None, [message, f"route: {route.message}"]))
     freq = locus = None
     if detail:
         freq = _frequency_data(design, plant) if design.dt is None else None
         locus = root_locus(plant.A, plant.B[:, :1], plant.C)
     return Evaluation(name=design.name, method=design.method, status=status, K=design.K, modal=modal,
                       responses=responses, frequency=freq, root_locus=locus, margins=margins, metrics=metrics,
-                      design=design, message=message, task=tuple(task), timings=timings)
+                      design=design, message=message, task=tuple(task), timings=timings, route=route)
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:

@@ -99,7 +99,7 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
     designs = design_all(problem, names, (lambda n: on_design(f"designing {n}")) if on_design else None)
     sim = problem.simulation
     kwargs = dict(x0=problem.x0, t_final=sim.t_final, band=sim.settling_band, dt=sim.dt, grade=sim.grade,
-                  box=problem.box)
+                  box=problem.box, train=getattr(problem, "train", None))
     ol = open_loop(problem.plant)
     if detail:
         from .evaluate import evaluate
@@ -110,7 +110,7 @@ def run_problem(problem: Problem, names: list[str] | None = None, detail: bool =
                 on_design(f"evaluating {d.name}" + (" (closed-loop runs)" if d.controller is not None else ""))
             evaluations.append(_safe_evaluate(d, dict(kwargs, progress=on_steps)))
         evaluations = tuple(evaluations)
-        return RunResult(problem, evaluate(ol, **dict(kwargs, box=None, progress=None)), evaluations)
+        return RunResult(problem, evaluate(ol, **dict(kwargs, box=None, progress=None, train=None)), evaluations)
     light = lambda d: Evaluation(name=d.name, method=d.method, status=d.status, K=d.K, modal=d.modal_table(), design=d)
     return RunResult(problem, light(ol), tuple(light(d) for d in designs))
 

@@ -135,6 +135,8 @@ def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:
     }
     if ev.task:
         out["task"] = [result.as_dict() for result in ev.task]
+    if getattr(ev, "route", None) is not None:
+        out["route"] = ev.route.as_dict()
     if with_metrics:
         out["metrics"] = dict(ev.metrics)
     if design is not None:
