@@ -36,6 +36,8 @@ def problem_dict(problem) -> dict:
     if problem.sweep is not None:
         sw = problem.sweep
         out["sweep"] = {axis: {"min": r.min, "max": r.max, "n": r.n} for axis, r in (("mu", sw.mu), ("k", sw.k))}
+    if getattr(problem, "train", None) is not None:
+        out["route"] = problem.train.describe()
     return out
 
 
@@ -75,7 +77,7 @@ def metric_rows(designs: list[dict]) -> tuple[list[str], list[list[str]]]:
     for m in names:
         label, unit = METRIC_LABELS[m]
         rows.append([f"{label}" + (f" ({unit})" if unit else "")] +
-                    [metric_value(m, _number(ms.get(m))) if d["status"] == "ok" else d["status"]
+                    [metric_value(m, _number(ms.get(m))) if d["status"] in ("ok", "speed-limit") else d["status"]
                      for d, ms in zip(designs, metrics)])
     return header, rows
 
@@ -118,6 +120,7 @@ def markdown_body(results: dict, timings: dict | None = None) -> str:
     out += ["## Comparison", "", "Response metrics of the unit force impulse on the engine (1 N s; the paper's "
             "Figs. 2 and 5), except for a speed-task MPC: its run from rest to v_ref (the row \"response metrics "
             "from\" says which).", "", markdown_table(header, rows), ""]
+    out += route_section(problem.get("route"), designs)
     for d in designs:
         out += [f"## {markdown_text(d['name'])} ({markdown_text(d['method'])})", "", f"Status: **{d['status']}**"
                 + (f": {markdown_text(d['message'])}" if d.get("message") else ""), ""]
@@ -140,6 +143,52 @@ def markdown_body(results: dict, timings: dict | None = None) -> str:
             out += [markdown_table(modal_header(table), modal_rows(table)), ""]
     out += robustness_section(results.get("robustness") or [], problem.get("sweep"))
     return "\n".join(out)
+
+
+def _pairs(pairs, unit: str) -> str:
+    return ", ".join(f"from {p:g} m: {v:g}{unit}" for p, v in pairs) or "none"
+
+
+def route_section(route: dict | None, designs: list[dict]) -> list[str]:
+    """The report's route section (Markdown lines): the track, the real train, how the linear designs
+    were linearised, and every design's run over the route (results.json's ``route`` entries)."""
+    if route is None:
+        return []
+    r = route["resistance"]
+    same = lambda values: f"{values[0]:g}" if len(set(values)) == 1 else ", ".join(f"{v:g}" for v in values)
+    lines = ["## Route (nonlinear train)", "",
+             f"Route {route['length']:g} m, cruise v_ref = {route['v_ref']:g} m/s; grade (rise/run) "
+             f"{_pairs(route['grade'], '')}; speed limits {_pairs(route['speed_limit'], ' m/s')} (kept by the whole "
+             f"train; the planned speed stays {route['margin']:g} m/s below, accelerates and brakes at "
+             f"{route['accel']:g} m/s^2, looks {route['lookahead']:g} s ahead); units {route['unit_spacing']:g} m "
+             f"apart; at most {route['t_max']:g} s.", "",
+             f"Davis resistance per unit A + B v + C v^2: A = {same(r['A'])} N, B = {same(r['B'])} N s/m, "
+             f"C = {same(r['C'])} N s^2/m^2. Coupler slack {same(route['slack']) if route['slack'] else '-'} m"
+             + (", stiffening " + ", ".join(f"{k:g} N/m beyond {p:g} m" for p, k in route["stiffening"])
+                if route["stiffening"] else "") + ".", "",
+             f"**Linearisation:** every design was made on the linear model with mu = {route['linearised_mu']:.6g} "
+             f"(the Davis law linearised at v_ref: sum(B + 2 C v_ref) / (g sum M)); the route runs are on the "
+             "nonlinear train (docs/usage.md, \[route\]).", ""]
+    rows = []
+    for d in designs:
+        run = d.get("route")
+        if run is None:
+            continue
+        m = run["metrics"]
+        rows.append([markdown_text(d["name"]), "**" + run["status"] + "**", _fmt4(m.get("route_time")),
+                     _fmt4(m.get("route_traction_work")), _fmt4(m.get("route_braking_work")),
+                     ", ".join(_fmt4(v) for v in run["peak_tensile"]) or "-",
+                     ", ".join(_fmt4(v) for v in run["peak_compressive"]) or "-",
+                     _fmt4(m.get("route_max_speed_excess")), _fmt4(m.get("route_distance_over_limit"))])
+    if rows:
+        lines += [markdown_table(["design", "route", "time (s)", "traction work (J)", "braking work (J)",
+                                  "peak tension per coupler (N)", "peak compression per coupler (N)",
+                                  "over a limit by (m/s)", "distance over (m)"], rows), ""]
+        for d in designs:
+            run = d.get("route")
+            if run is not None and run["message"]:
+                lines += [f"{markdown_text(d['name'])}: {markdown_text(run['message'])}.", ""]
+    return lines
 
 
 def _fmt4(value) -> str:

@@ -332,3 +332,111 @@ def small_multiples_figure(mu, k, maps: dict, path, title: str, box=None, nomina
                            label: str = "") -> Path:
     """:func:`draw_small_multiples` saved to ``path``."""
     return _save(draw_small_multiples(mu, k, maps, title, box, nominal, worst, label), path)
+
+
+def _steps(pairs, x_max: float, before=np.nan):
+    """x and y of a profile given as ``[[position, value], ...]`` "from that position on", to ``x_max``
+    (``before`` ahead of the first position)."""
+    pairs = [tuple(p) for p in pairs]
+    if not pairs:
+        return np.array([]), np.array([])
+    xs = [min(0.0, pairs[0][0])] + [p for p, _ in pairs] + [x_max]
+    ys = [before] + [v for _, v in pairs] + [pairs[-1][1]]
+    return np.array(xs, dtype=float), np.array(ys, dtype=float)
+
+
+def draw_route(evaluations, route: dict, title: str = "Along the route, on the nonlinear train"):
+    """Every design driven over the route, against the engine's position (m): engine speed with the
+    speed limits, traction, coupler force (the largest tension and compression over the couplers),
+    and the grade; one colour per design (as every figure).
+
+    ``route`` is results.json's ``problem.route``.  Returns ``None`` when no design has a route run.
+    """
+    runs = [ev for ev in evaluations if getattr(ev, "route", None) is not None]
+    if not runs:
+        return None
+    palette = colors(evaluations)
+    fig, axes = _figure(4, 1, (10, 9.5), sharex=True)
+    length = float(route["length"])
+    xs, ys = _steps(route["speed_limit"], length)
+    if len(xs):
+        axes[0].step(xs, ys, where="post", color="r", lw=1.0, ls="--", label="speed limit")
+    for ev in runs:
+        r = ev.route
+        color = palette[ev.name]
+        axes[0].plot(r.position, _shown(r.x[:, 1]), color=color, label=label(ev))
+        F = r.F.reshape(len(r.t), -1)
+        for j in range(F.shape[1]):
+            axes[1].plot(r.position, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
+                         drawstyle="steps-post" if ev.method == "mpc" else "default", label=label(ev))
+        if r.coupler_force.shape[1]:
+            axes[2].plot(r.position, _shown(r.coupler_force.max(axis=1)), color=color, label=label(ev))
+            if r.coupler_force.shape[1] > 1:
+                axes[2].plot(r.position, _shown(r.coupler_force.min(axis=1)), color=color, ls="--")
+    xs, ys = _steps(route["grade"], length, before=route["grade"][0][1] if route["grade"] else 0.0)
+    axes[3].step(xs, 1000.0 * ys, where="post", color="0.3")
+    axes[3].axhline(0.0, color="k", lw=0.5)
+    texts = ("engine speed v1 (m/s)", "traction F (N), one line per powered unit",
+             "coupler force (N), tension +" + ("\n(largest solid, smallest dashed)" if any(
+                 ev.route.coupler_force.shape[1] > 1 for ev in runs) else ""),
+             "grade (per mille, rise/run)")
+    for ax, text in zip(axes, texts):
+        ax.set_ylabel(text, fontsize=8)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("engine position along the route (m)")
+    axes[-1].set_xlim(min(0.0, float(np.nanmin([ev.route.position.min() for ev in runs]))), length)
+    _legend_outside(axes[0])
+    axes[0].set_title(title)
+    return fig
+
+
+def route_figure(evaluations, route: dict, path, title: str = "Along the route, on the nonlinear train") -> Path | None:
+    """:func:`draw_route` saved to ``path`` (nothing written when there is nothing to draw)."""
+    fig = draw_route(evaluations, route, title)
+    return None if fig is None else _save(fig, path)
+
+
+def draw_route_each(evaluations, route: dict, title: str = "Each design along the route"):
+    """One row per design with a route run: the speed of every unit (limits dashed), its traction,
+    and the force in every coupler, against the engine's position (m).  ``None`` when there is none."""
+    runs = [ev for ev in evaluations if getattr(ev, "route", None) is not None]
+    if not runs:
+        return None
+    palette = colors(evaluations)
+    fig, axes = _figure(len(runs), 3, (13, 2.0 * len(runs) + 0.9), sharex=True, squeeze=False)
+    length = float(route["length"])
+    xs, ys = _steps(route["speed_limit"], length)
+    for (ax_v, ax_f, ax_c), ev in zip(axes, runs):
+        r = ev.route
+        color = palette[ev.name]
+        if len(xs):
+            ax_v.step(xs, ys, where="post", color="r", lw=0.8, ls="--")
+        V = r.x[:, 1::2]
+        for i in range(V.shape[1]):
+            ax_v.plot(r.position, _shown(V[:, i]), color=color, lw=1.2 if i == 0 else 0.6,
+                      alpha=1.0 if i == 0 else 0.6)
+        F = r.F.reshape(len(r.t), -1)
+        for j in range(F.shape[1]):
+            ax_f.plot(r.position, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
+                      drawstyle="steps-post" if ev.method == "mpc" else "default")
+        for j in range(r.coupler_force.shape[1]):
+            ax_c.plot(r.position, _shown(r.coupler_force[:, j]), color=color, lw=0.7)
+        ax_v.set_ylabel(f"{label(ev)}\n({plot_label(ev.route.status)})\nv (m/s)", fontsize=8)
+        ax_f.set_ylabel("F (N)", fontsize=8)
+        ax_c.set_ylabel("coupler force (N)", fontsize=8)
+        for ax in (ax_v, ax_f, ax_c):
+            ax.grid(True, alpha=0.3)
+            ax.tick_params(labelsize=8)
+    axes[0, 0].set_title("speed of every unit (engine thick; limits dashed)")
+    axes[0, 1].set_title("traction")
+    axes[0, 2].set_title("force in every coupler (tension +)")
+    for ax in axes[-1]:
+        ax.set_xlabel("engine position (m)")
+    fig.suptitle(title)
+    return fig
+
+
+def route_each_figure(evaluations, route: dict, path, title: str = "Each design along the route") -> Path | None:
+    """:func:`draw_route_each` saved to ``path`` (nothing written when there is nothing to draw)."""
+    fig = draw_route_each(evaluations, route, title)
+    return None if fig is None else _save(fig, path)

@@ -35,6 +35,15 @@ METRIC_LABELS = {
     "task_met": ("speed task met (1 = yes)", ""),
     "time_to_band": ("speed task: time to the band", "s"),
     "final_speed_error": ("speed task: final v1 - v_ref", "m/s"),
+    # over the route, on the nonlinear train (docs/metrics.md, "Route")
+    "route_time": ("route: time to the end", "s"),
+    "route_traction_work": ("route: traction work", "J"),
+    "route_braking_work": ("route: braking work", "J"),
+    "route_peak_force": ("route: peak force", "N"),
+    "route_peak_tensile": ("route: peak coupler tension", "N"),
+    "route_peak_compressive": ("route: peak coupler compression", "N"),
+    "route_max_speed_excess": ("route: over a speed limit by", "m/s"),
+    "route_distance_over_limit": ("route: distance over a limit", "m"),
 }
 
 

@@ -20,13 +20,17 @@ FIGURES = {
     "bode.png": "Bode (paper Figs. 3 and 6)",
     "root_locus.png": "Root locus (paper Fig. 4)",
     "poles.png": "Pole map",
+    "route.png": "Along the route on the nonlinear train: engine speed and limits, traction, coupler force, grade",
+    "route_each.png": "Each design along the route: every unit's speed, traction, every coupler's force",
 }
 
 
 def draw_figures(result, out: Path) -> list[Path]:
     """Draw the report's figures into ``out``; the files written (a figure with nothing to draw,
     one row per ok design, is left out)."""
-    evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.status == "ok"]
+    # A design that went over the route (within the limits or not) did its responses: it is drawn too.
+    evaluations = [result.open_loop] + [ev for ev in result.evaluations
+                                        if ev.status == "ok" or getattr(ev, "route", None) is not None]
     drawn = [
         figures.response_figure(evaluations, "impulse", out / "impulse.png",
                                 "Impulse response: unit force impulse on the engine"),
@@ -38,6 +42,11 @@ def draw_figures(result, out: Path) -> list[Path]:
         figures.root_locus_figure(evaluations, out / "root_locus.png"),
         figures.pole_map_figure(evaluations, out / "poles.png"),
     ]
+    train = getattr(result.problem, "train", None)
+    if train is not None:
+        route = train.describe()
+        drawn += [figures.route_figure(evaluations, route, out / "route.png"),
+                  figures.route_each_figure(evaluations, route, out / "route_each.png")]
     return [path for path in drawn if path is not None]
 
 
