@@ -22,6 +22,7 @@ MAX_MAGNITUDE = 1e12              # |x| of any number (but seeds): beyond it flo
 MAX_RESPONSE_SAMPLES = 20_000     # plotted samples of a response; t_final / [simulation] dt
 MAX_CLOSED_LOOP_STEPS = 10_000    # t_final / dt of an MPC design's closed-loop run
 MAX_HORIZON = 300                 # MPC prediction horizon, samples
+MAX_ROUTE_SECONDS = 1000.0        # [route] t_max: a continuous run's 0.05-s samples stay within MAX_RESPONSE_SAMPLES
 # One dense QP per step, its cost growing with the square of its size (horizon x scenarios):
 # steps x (horizon x scenarios)^2 of one closed-loop run.  Measured 0.1-0.3 us per unit, so at
 # most about a minute; the costliest shipped design (speed-mpc-robust) is 1.2e8, 18 s.

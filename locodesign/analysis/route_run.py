@@ -41,7 +41,12 @@ from typing import Mapping
 
 import numpy as np
 
-from ..design import readonly
+
+def _readonly(a) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
 
 SPEED_TOLERANCE = 1e-6   # m/s: an excess below this is integration noise, not a violation
 OUTPUT_STEP = 0.05       # s: samples of a continuous controller's run
@@ -91,7 +96,7 @@ class RouteRun:
 
     def __post_init__(self):
         for name in ("t", "x", "F", "coupler_force", "position"):
-            object.__setattr__(self, name, readonly(getattr(self, name)))
+            object.__setattr__(self, name, _readonly(getattr(self, name)))
 
     @property
     def ok(self) -> bool:

@@ -12,10 +12,15 @@ of its deflection between two kinks (dead-band edges, stiffening points) and for
 unit the grade segment it is on; a run stops where one is left and restarts from there,
 so no step straddles a kink or a jump of the grade force.  The right-hand side is the
 true piecewise law everywhere, so a kink the event search misses costs accuracy (the
-step-size control sees it), never correctness.  Why solve_ivp and not a CasADi
-integrator: events (CasADi's CVODES interface has none, so it would step across the
-kinks with the error control alone), and the controllers it closes the loop with
-(a Python MPC step each sample) dominate the run time anyway (docs/performance.md).
+step-size control sees it), never correctness.
+
+Why solve_ivp with events and not a CasADi integrator (measured, docs/performance.md):
+on a free 4-unit train with slack (60 s) CVODES on a compiled SX right-hand side is
+about 50 times faster (0.016 s against 0.87 s), but it steps across the kinks with its
+error control alone: at rtol 1e-11 its energy drifts 1.3e-8 of the total, the restarted
+DOP853 1.8e-10 (momentum 1e-13 both).  The exact-at-the-kinks integrator is the reference
+the Done-when lines are checked with; a route run costs seconds either way (2-4 s for the
+paper's train), mostly per-sample overhead of the MPC loop.
 """
 
 from __future__ import annotations

@@ -144,13 +144,17 @@ class Route:
         return max(v, 0.0)
 
     def lookahead_target(self, s, v) -> np.ndarray:
-        """The target speed ``lookahead`` seconds ahead at speed ``v``: ``target(s + max(v, 0) lookahead)``."""
-        return self.target_speed(np.asarray(s, dtype=float) + np.maximum(np.asarray(v, dtype=float), 0.0)
-                                 * self.lookahead)
+        """The target speed with ``lookahead`` seconds of anticipation at speed ``v``:
+        ``min(target(s), target(s + max(v, 0) lookahead))`` (a lower speed ahead is anticipated, a
+        higher one is not: the train speeds up once its tail is past the limit)."""
+        s = np.asarray(s, dtype=float)
+        ahead = s + np.maximum(np.asarray(v, dtype=float), 0.0) * self.lookahead
+        return np.minimum(self.target_speed(s), self.target_speed(ahead))
 
     def reference(self, t_final: float):
         """The planned run from rest: ``s' = v``, ``v' = clip((lookahead_target(s, v) - v) / lookahead,
-        -accel, accel)`` (a first-order follower lags a ramp by about its time constant).
+        -accel, accel)`` (a first-order follower lags a ramp by about its time constant, which the
+        lookahead makes up for).
 
         Returns ``ref(t) -> (s, v, a)`` (floats, at one time), from a dense solution of that ODE (its own
         run, before and independent of any train).
@@ -160,7 +164,8 @@ class Route:
         tau = self.lookahead
 
         def accel(s, v):
-            a = (self._target_scalar(s + max(v, 0.0) * tau) - v) / tau
+            target = min(self._target_scalar(s), self._target_scalar(s + max(v, 0.0) * tau))
+            a = (target - v) / tau
             return min(max(a, -self.accel), self.accel)
 
         def rhs(t, y):

@@ -131,6 +131,8 @@ def problem_from_dict(data: dict, path: str | None = None) -> Problem:
     plant, train = build_train(spec, plant)
     _check_against_plant(spec, plant)
     _check_run_sizes(spec)
+    if train is not None:
+        _check_route_work(spec, train.route.t_max)
     return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path, train)
 
 
@@ -177,6 +179,15 @@ def _check_run_sizes(spec) -> None:
             raise ProblemError(f"t_final / dt x (horizon x scenarios)^2 = {work:.3g}, more than the "
                                f"{limits.MAX_MPC_WORK:.3g} a closed-loop run may cost; shorten simulation.t_final "
                                "or the horizon", key=f"design[{i}].horizon")
+
+
+def _check_route_work(spec, t_max: float) -> None:
+    """Every MPC design's run over the route within the cap on one closed-loop run's cost."""
+    for i, d in enumerate(spec.design):
+        if d.method == "mpc" and closed_loop_work(d, t_max) > limits.MAX_MPC_WORK:
+            raise ProblemError(f"route t_max / dt x (horizon x scenarios)^2 = {closed_loop_work(d, t_max):.3g}, more "
+                               f"than the {limits.MAX_MPC_WORK:.3g} a closed-loop run may cost; shorten [route] "
+                               "t_max or the horizon", key=f"design[{i}].horizon")
 
 
 def closed_loop_work(spec, t_final: float) -> float:

@@ -168,7 +168,7 @@ def route_section(route: dict | None, designs: list[dict]) -> list[str]:
                 if route["stiffening"] else "") + ".", "",
              f"**Linearisation:** every design was made on the linear model with mu = {route['linearised_mu']:.6g} "
              f"(the Davis law linearised at v_ref: sum(B + 2 C v_ref) / (g sum M)); the route runs are on the "
-             "nonlinear train (docs/usage.md, \[route\]).", ""]
+             "nonlinear train (docs/usage.md, \\[route\\]).", ""]
     rows = []
     for d in designs:
         run = d.get("route")
