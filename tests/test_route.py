@@ -157,6 +157,24 @@ def test_a_speed_limit_violation_is_the_designs_status():
     assert "over a speed limit by up to" in ev.reason
 
 
+def test_observers_and_output_feedback_drive_the_route():
+    """problems/output-feedback.toml's LQG (Kalman observer on v1 and the coupler force) and static
+    v1 + coupler-force feedback over a short route: both arrive, inside the limits; the load cell
+    reads the real (slack) coupler force."""
+    data = tomllib.loads((PROBLEMS / "output-feedback.toml").read_text())
+    data["design"] = [d for d in data["design"] if d["name"] in ("lqg", "structured-v1-force")]
+    data["route"] = {"grade": [[0.0, 0.0], [20.0, 0.003], [40.0, -0.002]], "speed_limit": [[0.0, 1.5], [30.0, 0.8]],
+                     "length": 60.0, "v_ref": 1.0, "margin": 0.1, "lookahead": 4.0}
+    data["couplers"] = {"slack": 0.02}
+    problem = problem_from_dict(data)
+    assert "coupler_force1" in problem.plant.sensors.measured
+    evaluations = run_problem(problem).evaluations
+    assert [ev.name for ev in evaluations] == ["lqg", "structured-v1-force"]
+    for ev in evaluations:
+        assert ev.status == "ok" and ev.route.ok, ev.reason
+        assert ev.metrics["route_reached"] == 1 and ev.metrics["route_max_speed_excess"] == 0
+
+
 # -- (c) through the command line --------------------------------------------------------------------
 def test_every_design_of_route_toml_runs_over_the_route_and_the_report_shows_it(tmp_path, capsys):
     from test_house import assert_keys, contract

@@ -13,7 +13,8 @@ the reference ``(s_r, v_r, a_r)`` accelerates at ``accel`` to the cruise speed, 
     F = F_ff(t) - K (x - x_ref(t))      (an output feedback: y = C_y (x - x_ref) into its controller)
 
 with ``x_ref`` the units at ``s_r`` less the steady coupler deflections ``f_j / k_j`` and
-every velocity ``v_r``, and ``F_ff`` the force that holds the planned run on the route: the
+every velocity ``v_r`` (a coupler-force sensor reads the real, nonlinear force, less the
+linear spring's at the planned deflection), and ``F_ff`` the force that holds the planned run on the route: the
 Davis resistance at ``v_r``, the grade at every unit's planned position and ``sum M a_r``,
 shared equally by the powered units.  The gain's position columns act on the position
 error from the plan (the timetable), so the loop about the plan is the designed ``A - B K``;
@@ -25,7 +26,8 @@ disturbance observer; each sample it is told the target speed ``v_t`` (the speed
 ``v_ref - v_t``: its error coordinates are then those of the cruise at ``v_t``, and the
 steady traction at ``v_t`` differs from that at ``v_ref`` by a force its disturbance
 estimate takes up (as it takes up the grade, the Davis constant and the model error).
-The train is integrated between samples with the move held.
+The train is integrated between samples with the move held.  (An MPC with [sensors] estimates
+its state from the linear outputs ``C_y x`` of the real state: its Kalman filter takes a state.)
 
 Metrics (docs/metrics.md, "Route"): time to the end, traction and braking work (the
 integral of the positive and of the negative part of ``F v`` over the powered units, J),
@@ -174,11 +176,20 @@ def _continuous_run(design, train) -> RouteRun:
     nc = Ac.shape[0]
     ref = route.reference(route.t_max)
     powered = list(plant.powered)
+    # A coupler-force sensor (a draft-gear load cell) reads the real force, slack and all; its
+    # reference is the linear spring's force at the planned deflection.
+    load_cells = [] if of is None else [(i, int(name[13:]) - 1) for i, name in enumerate(of.sensors.measured)
+                                        if name.startswith("coupler_force") and name[13:].isdigit()]
 
     def law(t, x, z):
         s, v, a = ref(t)
         ff, deflection = _feedforward(train, s, v, a)
-        y = Cy @ (x - _reference_state(train, s, v, deflection))
+        x_ref = _reference_state(train, s, v, deflection)
+        y = Cy @ (x - x_ref)
+        if load_cells:
+            force = train.coupler_forces(x)
+            for i, j in load_cells:
+                y[i] = force[j] - Cy[i] @ x_ref
         xc = z[:nc]
         return ff + Cc @ xc + Dc @ y, Ac @ xc + Bc @ y
 
