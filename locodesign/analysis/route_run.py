@@ -214,6 +214,9 @@ def _sampled_run(policy, train, progress=None) -> RouteRun:
     from ..model.nonlinear import simulate
 
     plant, route = train.plant, train.route
+    aware = getattr(policy, "route_aware", False)   # a nonlinear MPC predicts with the train and its route
+    if aware:
+        policy = policy.for_train(train)
     dt = policy.dt
     steps = int(np.ceil(route.t_max / dt - 1e-9))
     controller = policy.new_controller()
@@ -226,9 +229,9 @@ def _sampled_run(policy, train, progress=None) -> RouteRun:
     for k in range(steps):
         if progress is not None:
             progress(k + 1, steps)
-        target = float(route.lookahead_target(x[0], x[1])[0])
         seen = x.copy()
-        seen[1::2] += policy.v_ref - target
+        if not aware:
+            seen[1::2] += policy.v_ref - float(route.lookahead_target(x[0], x[1])[0])
         result = controller.step(seen)
         solve_times.append(result.solve_time)
         if not result.ok:

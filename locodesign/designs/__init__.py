@@ -21,6 +21,8 @@ def design_function(spec):
     """The function that runs ``spec``: its class's ``design_function``, a callable or
     ``"module:function"`` relative to this package."""
     target = type(spec).design_function
+    if getattr(spec, "method", None) == "mpc" and getattr(spec, "model", "linear") == "nonlinear":
+        target = "nmpc:nmpc"   # issue 14: the nonlinear MPC, its own module
     if callable(target):
         return target
     if not isinstance(target, str) or ":" not in target:

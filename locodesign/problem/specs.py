@@ -723,6 +723,9 @@ class MpcSpec(DesignSpec):
     """Scenarios: the 3 x 3 grid of {low, nominal, high} mu and k, or the nominal and the 4 vertices."""
     branch_block: Annotated[int, Field(ge=1, le=100)] = 5
     """Multi-stage: each scenario's later moves are held for this many steps (move blocking)."""
+    model: Literal["linear", "nonlinear"] = "linear"
+    """The prediction model: the linear plant (a QP per step), or the nonlinear train over the route
+    (Davis, slack, grade and speed limits ahead; IPOPT per step, speed task only)."""
     design_function: ClassVar = "mpc:mpc"
 
     def check(self, plant, problem, where):
