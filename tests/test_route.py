@@ -175,6 +175,45 @@ def test_observers_and_output_feedback_drive_the_route():
         assert ev.metrics["route_reached"] == 1 and ev.metrics["route_max_speed_excess"] == 0
 
 
+# -- the nonlinear MPC ---------------------------------------------------------------------------------
+def _short_route(design_names):
+    data = tomllib.loads((PROBLEMS / "route.toml").read_text())
+    data["design"] = [d for d in data["design"] if d["name"] in design_names]
+    data["route"].update(grade=[[0.0, 0.0], [10.0, 0.008], [25.0, -0.006]], speed_limit=[[0.0, 1.2], [25.0, 0.7]],
+                         length=35.0)
+    data["simulation"]["t_final"] = 40.0     # the linear evaluation's three runs: 400 steps each
+    return problem_from_dict(data)
+
+
+def test_nonlinear_mpc_keeps_the_force_limit_every_step_and_sees_the_limits_ahead():
+    problem = _short_route(["nmpc"])
+    ev = run_problem(problem).evaluations[0]
+    assert ev.status == "ok" and ev.route.ok, ev.reason
+    F_max = tomllib.loads((PROBLEMS / "route.toml").read_text())["design"][-1]["F_max"]
+    assert np.nanmax(np.abs(ev.route.F)) <= F_max + 1e-6            # the issue's line, on every step
+    assert ev.metrics["max_force_violation"] <= 1e-6                  # and on the linear evaluation's runs
+    assert ev.metrics["route_max_speed_excess"] == 0                  # soft, and kept: it brakes ahead
+    # its modal table is its linear twin's (the speed-task MPC of the same keys)
+    assert ev.modal is not None and ev.design.details["model"] == "nonlinear"
+
+
+@pytest.mark.parametrize("change, key", [({"v_ref": None}, "v_ref"), ({"robust": True, "horizon": 10}, "robust")])
+def test_nonlinear_mpc_refuses_what_it_cannot_do(change, key):
+    data = tomllib.loads((PROBLEMS / "route.toml").read_text())
+    nmpc = next(d for d in data["design"] if d["name"] == "nmpc")
+    for k, v in change.items():
+        if v is None:
+            nmpc.pop(k)
+        else:
+            nmpc[k] = v
+    data["uncertainty"] = {"mu": [0.001, 0.01], "k": [2.5, 10.0]}
+    data["route"]["v_ref"] = 1.0
+    data["design"] = [nmpc]
+    with pytest.raises(ld.ProblemError) as info:
+        run_problem(problem_from_dict(data))
+    assert info.value.key.endswith(key)
+
+
 # -- (c) through the command line --------------------------------------------------------------------
 def test_every_design_of_route_toml_runs_over_the_route_and_the_report_shows_it(tmp_path, capsys):
     from test_house import assert_keys, contract
