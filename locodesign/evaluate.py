@@ -28,10 +28,11 @@ its modal table is that of the linear gain it applies when no limit is active.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, Mapping
 
 import numpy as np
-from scipy.linalg import expm
+from scipy.linalg import expm, matrix_balance
 
 from . import limits
 from .design import Design, readonly
@@ -39,10 +40,11 @@ from .errors import DesignError
 from .notebook import dataframe, html_table, number_text
 from .threads import one_blas_thread
 from .analysis.frequency import Margins, RootLocus, default_omega, frequency_response, loop_margins, root_locus
-from .analysis.metrics import impulse_metrics, metric_grid, sample
+from .analysis.metrics import extremes, impulse_metrics, metric_grid, sample
 from .analysis.modal import ModalTable, rigid_tolerance
 from .analysis.simulate import propagate, quadratic_integrals, settling_time
 from .model.plant import Plant
+from .mpc.closed_loop import LIMIT_TOL
 
 
 @dataclass(frozen=True)
@@ -71,6 +73,32 @@ class FrequencyData:
     loop: np.ndarray | None
 
 
+@dataclass(frozen=True)
+class CouplerForces:
+    """The largest (tension, > 0) and smallest (compression, < 0) force of every coupler along the
+    run the metrics come from (``run``: a response name), N.
+
+    ``exact``: exact between samples (a linear loop, :func:`~locodesign.analysis.metrics.extremes`),
+    or taken at the samples of a sampled-data run (MPC: where its limits are imposed).
+    """
+
+    run: str
+    max: np.ndarray
+    min: np.ndarray
+    exact: bool
+
+    def __post_init__(self):
+        for name in ("max", "min"):
+            object.__setattr__(self, name, readonly(np.asarray(getattr(self, name), dtype=float)))
+
+    def metrics(self) -> dict[str, float]:
+        """``peak_tension`` and ``peak_compression`` (>= 0, N) over every coupler."""
+        return {"peak_tension": float(max(0.0, self.max.max())), "peak_compression": float(max(0.0, -self.min.min()))}
+
+    def as_dict(self) -> dict:
+        return {"run": self.run, "exact": self.exact, "max": self.max.tolist(), "min": self.min.tolist()}
+
+
 @dataclass(frozen=True, kw_only=True)
 class Evaluation:
     """Everything the report shows for one design."""
@@ -89,6 +117,7 @@ class Evaluation:
     message: str = ""
     task: tuple = ()
     timings: Mapping[str, float] = field(default_factory=dict)
+    coupler_forces: CouplerForces | None = None
     route: Any = None
     """The run over the route on the nonlinear train (:class:`~locodesign.analysis.route_run.RouteRun`),
     when the problem has one."""
@@ -167,14 +196,23 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     modal = design.modal_table(plant)
     status, message, task, timings = design.status, "", (), {}
     if design.controller is not None:
-        responses, metrics, timings, (missed, limited), task = _simulated_responses(design, plant, x0, t_final,
-                                                                                    band, grade, box, progress)
+        responses, metrics, timings, (missed, limited), task, metrics_where = _simulated_responses(
+            design, plant, x0, t_final, band, grade, box, progress)
+        couplers = _sampled_coupler_forces(plant, responses, "impulse" if design.controller.v_ref is None
+                                           else "initial")
         if missed:
             status, message = "missed", "speed task missed: " + "; ".join(missed)
+        exceeded = metrics.get("coupler_excess", 0.0)
+        if exceeded > LIMIT_TOL:   # a promise the design makes, like the speed task: not ok when broken
+            status = "limit exceeded"
+            message = "; ".join(filter(None, [f"coupler limit exceeded by {exceeded:.3g} N "
+                                              f"({metrics_where.get('coupler_excess', '')})", message]))
         if limited:   # no controller within the limits could have: said, but not held against the design
             message = "; ".join(filter(None, [message, "the limits cannot do the speed task " + "; ".join(limited)]))
     else:
-        responses, metrics = _linear_responses(design, plant, x0, t_final, band, dt, modal)
+        responses, metrics, couplers = _linear_responses(design, plant, x0, t_final, band, dt, modal)
+    if couplers is not None:
+        metrics.update(couplers.metrics())
     metrics.update(spectral_abscissa=modal.spectral_abscissa, min_damping=modal.min_damping,
                    rigid_body_modes=float(modal.rigid_body_modes))
     # A sampled-data design's gain acts on the ZOH model: no continuous loop to break.
@@ -198,10 +236,19 @@ def evaluate(design: Design, plant: Plant | None = None, x0=None, t_final: float
     freq = locus = None
     if detail:
         freq = _frequency_data(design, plant) if design.dt is None else None
-        locus = root_locus(plant.A, plant.B[:, :1], plant.C)
+        locus = _plant_root_locus(plant)
     return Evaluation(name=design.name, method=design.method, status=status, K=design.K, modal=modal,
                       responses=responses, frequency=freq, root_locus=locus, margins=margins, metrics=metrics,
-                      design=design, message=message, task=tuple(task), timings=timings, route=route)
+                      design=design, message=message, task=tuple(task), timings=timings, coupler_forces=couplers,
+                      route=route)
+
+
+@lru_cache(maxsize=8)
+def _plant_root_locus(plant: Plant) -> RootLocus:
+    """The plant's output root locus from the first powered unit's force to v1: the same for every
+    design of a report, so computed once per plant (a 200-state train takes seconds)."""
+    locus = root_locus(plant.A, plant.B[:, :1], plant.C)
+    return RootLocus(readonly(locus.gains), readonly(locus.poles), readonly(locus.zeros))
 
 
 def _response(plant: Plant, K, t, X, F=None) -> Response:
@@ -247,26 +294,48 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     responses = {name: _response(plant, None, t, X, force(X)) for name, X in
                  (("impulse", impulse), ("step", step), ("initial", initial))}
 
-    # Metrics: the one batched implementation the sweep uses too, here for one closed loop.
+    # Metrics: the one batched implementation the sweep uses too, here for one closed loop, in
+    # balanced coordinates (a diagonal similarity by powers of two, so exact): the stiff couplers
+    # of a long train make ||A||_1 twenty times the spectral radius, which the exact Taylor steps
+    # between samples would pay for in pieces.
+    Ab, (scale, _) = matrix_balance(A, permute=False, separate=True)
+    x_b = B0 / scale
+    R_b = None if R is None else R * scale
     w = modal.frequency[modal.moving]
     sa, w_max = np.array([modal.spectral_abscissa]), np.array([w.max() if len(w) else 1.0])
     pad = np.zeros((1, N - plant.n_states))
-    C_v1 = np.hstack([plant.C, pad])[0]
+    C_v1 = np.hstack([plant.C, pad])[0] * scale
     deflections = np.hstack([plant.deflection_matrix, np.zeros((len(plant.deflection_matrix), N - plant.n_states))])
     metrics = {name: float(v[0]) for name, v in impulse_metrics(
-        A[None], B0, C_v1, deflections, R, t_final, band, rigid_tolerance(A), sa, w_max).items()}
+        Ab[None], x_b, C_v1, deflections * scale, R_b, t_final, band, rigid_tolerance(A), sa, w_max).items()}
+    Xm = None
+    if np.isfinite(metrics["metric_step_s"]):
+        T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
+        Xm = sample(Ab[None], x_b, hm, n_m)[:, 0]
     if R is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
-    elif np.isfinite(metrics["metric_step_s"]):
-        T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
-        Xm = sample(A[None], B0, hm, n_m)[:, 0]
-        Md = quadratic_integrals(A, R.T @ R, hm)
-        metrics["control_energy"] = float(np.einsum("ti,ij,tj->", Xm[:-1], Md, Xm[:-1]))
+    elif Xm is not None:
+        Md = quadratic_integrals(Ab, R_b.T @ R_b, hm)
+        metrics["control_energy"] = float(np.sum((Xm[:-1] @ Md) * Xm[:-1]))
     else:
         metrics["control_energy"] = float("inf")
     if design.output_feedback is not None:
         metrics.update(noise_rms(design, plant))
-    return responses, metrics
+    couplers = None
+    if plant.n_units > 1:
+        rows = np.hstack([plant.coupler_force_matrix, np.zeros((plant.n_units - 1, N - plant.n_states))]) * scale
+        high, low = (extremes(Ab, np.arange(n_m) * hm, Xm, rows) if Xm is not None
+                     else (np.full(len(rows), np.inf), np.full(len(rows), -np.inf)))
+        couplers = CouplerForces("impulse", high, low, exact=True)
+    return responses, metrics, couplers
+
+
+def _sampled_coupler_forces(plant: Plant, responses, run: str) -> CouplerForces | None:
+    """Coupler-force extremes of a sampled-data run, at its samples (where an MPC imposes its limits)."""
+    if plant.n_units < 2:
+        return None
+    f = responses[run].x @ plant.coupler_force_matrix.T
+    return CouplerForces(run, f.max(axis=0), f.min(axis=0), exact=False)
 
 
 def noise_rms(design, plant: Plant) -> dict[str, float]:
@@ -309,8 +378,9 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=
     which is also run at every vertex of ``box``.  Every run climbs ``grade``.
     Metrics come from the impulse (regulation) or from the task run (speed).
 
-    Returns ``(responses, metrics, timings, (missed, limited), task results)``: where the
-    speed task was missed although the limits allow it, and where the limits do not.
+    Returns ``(responses, metrics, timings, (missed, limited), task results, where)``: where the
+    speed task was missed although the limits allow it, and where the limits do not; ``where``
+    says in words where a limit metric took its worst value (run, time, coupler).
     """
     policy = design.controller
     steps = int(round(t_final / policy.dt)) + 1
@@ -376,10 +446,17 @@ def _simulated_responses(design, plant, x0, t_final, band, grade, box, progress=
     metrics["softened_steps"] = float(sum(run.softened_steps for run in runs.values()))
     if policy.settings.deflection_max is not None:
         metrics["deflection_excess"] = max(run.deflection_excess for run in runs.values())
+    where = {}
+    if policy.settings.coupler_force_max is not None:
+        name, worst = max(runs.items(), key=lambda item: item[1].coupler_excess)
+        metrics["coupler_excess"] = worst.coupler_excess
+        if worst.coupler_excess_at is not None:
+            k, j = worst.coupler_excess_at
+            where["coupler_excess"] = f"coupler {j + 1}, t = {worst.t[k]:g} s, {name} run"
     metrics["max_constraint_violation"] = max(run.max_violation for run in runs.values())
     times = np.concatenate([run.solve_time for run in runs.values()])
     timings = {"median_step_s": float(np.median(times)), "max_step_s": float(times.max())}
-    return responses, metrics, timings, (missed, limited), task_details
+    return responses, metrics, timings, (missed, limited), task_details, where
 
 
 @dataclass(frozen=True)
@@ -434,7 +511,7 @@ def _holdable_speed(pull: float, mass: float, mu: float, g: float, grade: float)
 
 
 def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: float,
-                     deflection_max: float | None, F_min=None) -> tuple[float, float, str]:
+                     deflection_max: float | None, F_min=None, coupler_limits=None) -> tuple[float, float, str]:
     """The shortest time in which any controller within the limits can bring the train from rest
     into the band around ``v_ref``, the highest speed the limits can hold, and which limit sets them.
 
@@ -442,7 +519,8 @@ def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: floa
     a deflection limit, for every coupler j the units ahead of it and the units behind it, each
     driven by its own powered units' traction plus at most ``k_j deflection_max`` through the
     coupler (in tension for the block behind, in compression for the block ahead; coupler
-    damping neglected).  Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
+    damping neglected), and with coupler force limits ``coupler_limits = (f_min, f_max)`` (N,
+    one per coupler) at most ``f_max_j`` in tension and ``-f_min_j`` in compression.  Resistance ``mu M g v`` and the grade ``M g grade`` act on every block.
     A negative ``v_ref`` is the same with the braking limits ``-F_min``.
 
     Returns
@@ -471,20 +549,31 @@ def speed_task_bound(plant: Plant, F_max, v_ref: float, band: float, grade: floa
     reason = (f"the force limit cannot hold v_ref = {v_ref:g} m/s: the resistance there is {need:.4g} N, the "
               f"limit {pull:.4g} N" if need > pull else
               f"the force limit ({pull:.4g} N) needs {time:.4g} s to bring the train into the band")
-    if deflection_max is not None:
+    if deflection_max is not None or coupler_limits is not None:
         for j, k in enumerate(plant.stiffness):
             for block, where in ((slice(j + 1, None), "behind"), (slice(0, j + 1), "ahead of")):
+                # What coupler j can pass on to this block in the direction of travel: tension pulls the
+                # units behind it, compression pushes the units ahead of it.
+                through = []
+                if deflection_max is not None:
+                    through.append((k * deflection_max, f"k = {k:g} N/m, deflection_max = {deflection_max:g} m"))
+                if coupler_limits is not None:
+                    f_min, f_max = (np.asarray(f, dtype=float)[j] for f in coupler_limits)
+                    pulls_behind = (direction > 0) == (where == "behind")
+                    cap = f_max if pulls_behind else -f_min
+                    through.append((float(cap), f"its {'tension' if cap == f_max else 'compression'} limit "
+                                                f"{abs(cap):g} N"))
+                cap, words = min(through)
                 mass = float(masses[block].sum())
                 own = float(traction[block].sum())
-                drive = own + k * deflection_max
+                drive = own + cap
                 t_block = _time_to_speed(drive, mass, mu_g, plant.g * mass * slope, v_target)
                 best = min(best, _holdable_speed(drive, mass, plant.mu, plant.g, slope))
                 if t_block > time:
                     hold = plant.g * mass * (plant.mu * speed + slope)
                     time = t_block
-                    reason = (f"the units {where} coupler {j + 1} (k = {k:g} N/m, deflection_max = "
-                              f"{deflection_max:g} m) get at most {drive:.4g} N ({own:.4g} N of their own traction "
-                              f"and {k * deflection_max:.4g} N through the coupler), " + (
+                    reason = (f"the units {where} coupler {j + 1} ({words}) get at most {drive:.4g} N "
+                              f"({own:.4g} N of their own traction and {cap:.4g} N through the coupler), " + (
                                   f"less than the {hold:.4g} N that hold them at v_ref" if not np.isfinite(t_block)
                                   else f"which bring them into the band in no less than {t_block:.4g} s"))
     return time, best, reason
@@ -496,8 +585,10 @@ def speed_task_result(policy, plant: Plant, run, band: float, grade: float) -> S
     v_ref = policy.v_ref
     v1 = run.x[:, 1]
     t_band = settling_time(run.t, v1, v_ref, band)
-    fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade,
-                                             policy.settings.deflection_max, policy.F_min)
+    s = policy.settings
+    couplers = None if s.coupler_force_max is None else (s.coupler_force_min, s.coupler_force_max)
+    fastest, best, reason = speed_task_bound(plant, policy.F_max, v_ref, band, grade, s.deflection_max,
+                                             policy.F_min, couplers)
     met = bool(np.isfinite(t_band))
     feasible = fastest < run.t[-1] or met     # a run that met the task proves it feasible
     if feasible:

@@ -17,6 +17,7 @@ FIGURES = {
     "step.png": "Step responses",
     "each_design.png": "Force and coupler deflection of each design, from [simulation] x0 "
                        "(speed-task MPC: from rest)",
+    "coupler_forces.png": "Peak tension and compression of every coupler along the train",
     "bode.png": "Bode (paper Figs. 3 and 6)",
     "root_locus.png": "Root locus (paper Fig. 4)",
     "poles.png": "Pole map",
@@ -27,10 +28,10 @@ FIGURES = {
 
 def draw_figures(result, out: Path) -> list[Path]:
     """Draw the report's figures into ``out``; the files written (a figure with nothing to draw,
-    one row per ok design, is left out)."""
-    # A design that went over the route (within the limits or not) did its responses: it is drawn too.
-    evaluations = [result.open_loop] + [ev for ev in result.evaluations
-                                        if ev.status == "ok" or getattr(ev, "route", None) is not None]
+    one row per design that ran, is left out)."""
+    # Every design that ran is drawn, also one that missed its task or exceeded a limit: the
+    # figure is where a reader sees by how much (the status says that it did).
+    evaluations = [result.open_loop] + [ev for ev in result.evaluations if ev.responses]
     drawn = [
         figures.response_figure(evaluations, "impulse", out / "impulse.png",
                                 "Impulse response: unit force impulse on the engine"),
@@ -38,6 +39,7 @@ def draw_figures(result, out: Path) -> list[Path]:
         figures.response_figure(evaluations, "step", out / "step.png", "Unit force step on the engine"),
         figures.per_design_figure(evaluations[1:], "initial", out / "each_design.png",
                                   "Force and deflection of each design"),
+        figures.coupler_forces_figure(evaluations, out / "coupler_forces.png"),
         figures.bode_figure(evaluations, out / "bode.png"),
         figures.root_locus_figure(evaluations, out / "root_locus.png"),
         figures.pole_map_figure(evaluations, out / "poles.png"),
