@@ -175,6 +175,20 @@ def test_observers_and_output_feedback_drive_the_route():
         assert ev.metrics["route_reached"] == 1 and ev.metrics["route_max_speed_excess"] == 0
 
 
+def test_an_mpcs_coupler_limits_are_measured_on_the_real_train():
+    """The linear MPC with coupler_force_max = 2.5 N drives the route on the slack train: the real
+    coupler force goes over its limit (the model has no slack) and the run says by how much."""
+    data = tomllib.loads((PROBLEMS / "route.toml").read_text())
+    data["design"] = [dict(d, coupler_force_max=2.5) for d in data["design"] if d["name"] == "mpc"]
+    data["simulation"]["t_final"] = 30.0
+    ev = run_problem(problem_from_dict(data)).evaluations[0]
+    excess = ev.metrics["route_coupler_excess"]
+    assert excess == pytest.approx(max(ev.route.peak_tensile[0] - 2.5, ev.route.peak_compressive[0] - 2.5, 0.0),
+                                   abs=1e-9)
+    assert excess > 1e-6 and ev.status != "ok"
+    assert "over the design's limit by up to" in ev.reason
+
+
 # -- the nonlinear MPC ---------------------------------------------------------------------------------
 def _short_route(design_names):
     data = tomllib.loads((PROBLEMS / "route.toml").read_text())

@@ -51,6 +51,7 @@ def _readonly(a) -> np.ndarray:
 
 
 SPEED_TOLERANCE = 1e-6   # m/s: an excess below this is integration noise, not a violation
+COUPLER_TOLERANCE = 1e-6  # N: the same for an MPC's coupler force limits (as mpc.closed_loop.LIMIT_TOL)
 OUTPUT_STEP = 0.05       # s: samples of a continuous controller's run
 MPC_SUBSAMPLES = 4       # output samples per MPC sample interval
 
@@ -72,8 +73,9 @@ class RouteRun:
     position : ndarray
         The engine's route position, m.
     status : str
-        ``"ok"``, ``"speed-limit"`` (a limit was exceeded), ``"missed"`` (not at the end by
-        ``t_max``) or ``"failed"`` (a controller step gave no move).
+        ``"ok"``, ``"speed-limit"`` (a limit was exceeded), ``"limit exceeded"`` (an MPC's coupler
+        force limit was), ``"missed"`` (not at the end by ``t_max``) or ``"failed"`` (a controller
+        step gave no move).
     message : str
         Why, when not ok.
     metrics : Mapping
@@ -263,6 +265,12 @@ def _sampled_run(policy, train, progress=None) -> RouteRun:
     extra = {"route_max_force_violation": float(max(0.0, np.nanmax(F - policy.F_max, initial=0.0),
                                                     np.nanmax(policy.F_min - F, initial=0.0))),
              "route_median_step_s": float(np.median(solve_times)) if solve_times else float("nan")}
+    s = policy.settings
+    if getattr(s, "coupler_force_max", None) is not None and plant.n_units > 1:
+        # the design's in-train force limits, measured on the real train's coupler forces
+        force = train.coupler_forces(X)
+        extra["route_coupler_excess"] = float(max(0.0, np.max(force - s.coupler_force_max),
+                                                  np.max(np.asarray(s.coupler_force_min) - force)))
     return _finish(train, t, X, F, arrived, traction, braking, restarts, message, extra)
 
 
@@ -304,4 +312,8 @@ def _finish(train, t, X, F, arrived, traction, braking, restarts, message, extra
     if max_excess > SPEED_TOLERANCE:
         status = "speed-limit" if status == "ok" else status
         words.append(f"over a speed limit by up to {max_excess:.3g} m/s, for {distance:.3g} m")
+    coupler_excess = extra.get("route_coupler_excess", 0.0)
+    if coupler_excess > COUPLER_TOLERANCE:
+        status = "limit exceeded" if status == "ok" else status
+        words.append(f"a coupler force over the design's limit by up to {coupler_excess:.3g} N")
     return RouteRun(t, X, F, coupler, engine, status, "; ".join(words), metrics, tensile, compressive, restarts)
