@@ -10,12 +10,14 @@ the grade and the limits ahead* at every unit's predicted position.
 
 The problem, multiple shooting with one RK4 step per sample ``dt`` and the move held:
 
-    min  sum_k  w_v sum_i (v_i,k - v_ref)^2 + w_d sum_j (v_j,k - v_j+1,k)^2
+    min  sum_k  w_v sum_i (v_i,k - v_t,k)^2 + w_d sum_j (v_j,k - v_j+1,k)^2
                 + R (F_k - F_k-1)^2 + 1e-3 R F_k^2 + rho (s_k + s_k^2)
     s.t. x_0 = x,  x_k+1 = RK4(x_k, F_k),  F_min <= F_k <= F_max,  |F_k - F_k-1| <= dF_max,
          v_i,k <= limit(s_i,k) - margin + s_k,  s_k >= 0        (speed limits soft, exact L1 + L2)
 
-solved by IPOPT (CasADi ``nlpsol``, SX expanded), warm-started from the previous
+with ``v_t,k`` the planned speed every design follows (``v_ref``, or over a route the target
+speed at the engine's position advanced at its present speed: it brakes on the same curves
+as the others, and the soft limits are the guard), solved by IPOPT (CasADi ``nlpsol``, SX expanded), warm-started from the previous
 solution shifted by one sample (primal and dual).  A move is applied clipped to
 ``[F_min, F_max]`` (IPOPT may relax a bound by 1e-8 relative; the clip keeps it exact);
 a step whose solve fails applies the next move of the last accepted plan (as the
@@ -202,6 +204,7 @@ class _Nlp:
         U = ca.SX.sym("U", m, H)
         S = ca.SX.sym("S", 1, H) if limits else ca.SX.zeros(1, 0)
         x0, F_prev = ca.SX.sym("x0", n), ca.SX.sym("Fp", m)
+        target = ca.SX.sym("v_target", H)   # the planned speed at each predicted step (a parameter)
         scale = s.scale
         R = np.atleast_2d(s.R)
         cost, g_rows, lbg, ubg = 0, [X[:, 0] - x0], [0.0] * n, [0.0] * n
@@ -218,7 +221,7 @@ class _Nlp:
             dF = (U[:, k] - prev)
             cost = cost + ca.mtimes([dF.T, R, dF]) + 1e-3 * ca.mtimes([U[:, k].T, R, U[:, k]])
             vel = X[1::2, k + 1]
-            cost = cost + policy.velocity_weight * ca.sumsqr(vel - float(policy.v_ref))
+            cost = cost + policy.velocity_weight * ca.sumsqr(vel - target[k])
             if nu > 1:
                 cost = cost + policy.deflection_weight * ca.sumsqr(vel[:-1] - vel[1:])
             if limits:
@@ -229,7 +232,7 @@ class _Nlp:
                     ubg.append(0.0)
                 cost = cost + SPEED_PENALTY * (S[0, k] + S[0, k] ** 2)
         w = ca.vertcat(ca.vec(X), ca.vec(U), ca.vec(S))
-        nlp = {"x": w, "p": ca.vertcat(x0, F_prev), "f": cost, "g": ca.vertcat(*g_rows)}
+        nlp = {"x": w, "p": ca.vertcat(x0, F_prev, target), "f": cost, "g": ca.vertcat(*g_rows)}
         opts = {"expand": True, "print_time": False,
                 "ipopt": {"print_level": 0, "sb": "yes", "tol": 1e-6, "acceptable_tol": 1e-4, "max_iter": 200,
                           "warm_start_init_point": "yes", "warm_start_bound_push": 1e-8,
@@ -244,6 +247,16 @@ class _Nlp:
         self.n, self.m, self.H, self.nX, self.nU, self.nS = n, m, H, nX, nU, nS
         self.step = step
         self.scale = scale
+        self.route, self.dt = route, dt
+
+    def targets(self, x, v_ref: float) -> np.ndarray:
+        """The planned speed at each predicted step: v_ref, or over a route its target speed (the
+        one every design follows, :meth:`~locodesign.model.route.Route.lookahead_target`) at the
+        engine's position advanced at its present speed."""
+        if self.route is None:
+            return np.full(self.H, v_ref)
+        ahead = x[0] + max(x[1], 0.0) * self.dt * np.arange(1, self.H + 1)
+        return np.minimum(v_ref, self.route.lookahead_target(ahead, np.full(self.H, max(x[1], 0.0))))
 
 
 class NmpcController:
@@ -280,7 +293,7 @@ class NmpcController:
     def step(self, x) -> StepResult:
         nlp = self.nlp
         x = np.asarray(x, dtype=float)
-        p = np.concatenate([x, self.F_prev])
+        p = np.concatenate([x, self.F_prev, nlp.targets(x, float(self.policy.v_ref))])
         w0 = self._guess(x)
         start = time.perf_counter()
         args = dict(x0=w0, p=p, lbx=nlp.lbx, ubx=nlp.ubx, lbg=nlp.lbg, ubg=nlp.ubg)
