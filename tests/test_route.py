@@ -183,7 +183,7 @@ def test_an_mpcs_coupler_limits_are_measured_on_the_real_train():
     data["simulation"]["t_final"] = 30.0
     ev = run_problem(problem_from_dict(data)).evaluations[0]
     excess = ev.metrics["route_coupler_excess"]
-    assert excess == pytest.approx(max(ev.route.peak_tensile[0] - 2.5, ev.route.peak_compressive[0] - 2.5, 0.0),
+    assert excess == pytest.approx(max(ev.route.peak_tension[0] - 2.5, ev.route.peak_compression[0] - 2.5, 0.0),
                                    abs=1e-9)
     assert excess > 1e-6 and ev.status != "ok"
     assert "over the design's limit by up to" in ev.reason
@@ -247,7 +247,7 @@ def test_every_design_of_route_toml_runs_over_the_route_and_the_report_shows_it(
         m = d["metrics"]
         assert m["route_reached"] == 1 and m["route_distance"] == pytest.approx(140.0, abs=1e-6)
         assert m["route_traction_work"] > 0 and m["route_braking_work"] > 0   # a downhill with a slow stretch
-        assert len(d["route"]["peak_tensile"]) == 1 and d["route"]["peak_tensile"][0] > 0
+        assert len(d["route"]["peak_tension"]) == 1 and d["route"]["peak_tension"][0] > 0
     assert_keys(set(results["problem"]["route"]), "results.json problem.route", spec)
     for name in ("route.png", "route_each.png"):
         assert (out / name).stat().st_size > 10_000
@@ -351,5 +351,5 @@ def test_the_ten_unit_train_runs_over_the_route(tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     for d in results["designs"]:
         assert d["route"]["status"] in ("ok", "speed-limit"), d["message"]
-        assert len(d["route"]["peak_tensile"]) == 9
+        assert len(d["route"]["peak_tension"]) == 9
     assert (out / "route.png").is_file()

@@ -80,7 +80,7 @@ class RouteRun:
         Why, when not ok.
     metrics : Mapping
         Scalar metrics (docs/metrics.md, "Route").
-    peak_tensile, peak_compressive : tuple of float
+    peak_tension, peak_compression : tuple of float
         Per coupler, the largest tension and the largest compression (both >= 0), N.
     restarts : int
         Kink restarts of the integration.
@@ -94,8 +94,8 @@ class RouteRun:
     status: str
     message: str = ""
     metrics: Mapping[str, float] = field(default_factory=dict)
-    peak_tensile: tuple = ()
-    peak_compressive: tuple = ()
+    peak_tension: tuple = ()
+    peak_compression: tuple = ()
     restarts: int = 0
 
     def __post_init__(self):
@@ -109,7 +109,7 @@ class RouteRun:
     def as_dict(self) -> dict:
         """What results.json keeps of the run (its ``route`` entry): no samples."""
         return {"status": self.status, "message": self.message, "metrics": dict(self.metrics),
-                "peak_tensile": list(self.peak_tensile), "peak_compressive": list(self.peak_compressive),
+                "peak_tension": list(self.peak_tension), "peak_compression": list(self.peak_compression),
                 "restarts": self.restarts}
 
 
@@ -295,8 +295,8 @@ def _finish(train, t, X, F, arrived, traction, braking, restarts, message, extra
         "route_traction_work": traction,
         "route_braking_work": braking,
         "route_peak_force": float(np.abs(finite_F).max()) if finite_F.size else 0.0,
-        "route_peak_tensile": max(tensile, default=0.0),
-        "route_peak_compressive": max(compressive, default=0.0),
+        "route_peak_tension": max(tensile, default=0.0),
+        "route_peak_compression": max(compressive, default=0.0),
         "route_max_speed_excess": max_excess,
         "route_distance_over_limit": distance,
         "route_restarts": float(restarts),
@@ -316,4 +316,5 @@ def _finish(train, t, X, F, arrived, traction, braking, restarts, message, extra
     if coupler_excess > COUPLER_TOLERANCE:
         status = "limit exceeded" if status == "ok" else status
         words.append(f"a coupler force over the design's limit by up to {coupler_excess:.3g} N")
-    return RouteRun(t, X, F, coupler, engine, status, "; ".join(words), metrics, tensile, compressive, restarts)
+    return RouteRun(t=t, x=X, F=F, coupler_force=coupler, position=engine, status=status, message="; ".join(words),
+                    metrics=metrics, peak_tension=tensile, peak_compression=compressive, restarts=restarts)

@@ -177,8 +177,8 @@ def route_section(route: dict | None, designs: list[dict]) -> list[str]:
         m = run["metrics"]
         rows.append([markdown_text(d["name"]), "**" + run["status"] + "**", _fmt4(m.get("route_time")),
                      _fmt4(m.get("route_traction_work")), _fmt4(m.get("route_braking_work")),
-                     ", ".join(_fmt4(v) for v in run["peak_tensile"]) or "-",
-                     ", ".join(_fmt4(v) for v in run["peak_compressive"]) or "-",
+                     ", ".join(_fmt4(v) for v in run["peak_tension"]) or "-",
+                     ", ".join(_fmt4(v) for v in run["peak_compression"]) or "-",
                      _fmt4(m.get("route_max_speed_excess")), _fmt4(m.get("route_distance_over_limit"))])
     if rows:
         lines += [markdown_table(["design", "route", "time (s)", "traction work (J)", "braking work (J)",

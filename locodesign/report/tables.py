@@ -43,8 +43,8 @@ METRIC_LABELS = {
     "route_traction_work": ("route: traction work", "J"),
     "route_braking_work": ("route: braking work", "J"),
     "route_peak_force": ("route: peak force", "N"),
-    "route_peak_tensile": ("route: peak coupler tension", "N"),
-    "route_peak_compressive": ("route: peak coupler compression", "N"),
+    "route_peak_tension": ("route: peak coupler tension", "N"),
+    "route_peak_compression": ("route: peak coupler compression", "N"),
     "route_max_speed_excess": ("route: over a speed limit by", "m/s"),
     "route_distance_over_limit": ("route: distance over a limit", "m"),
 }
