@@ -27,6 +27,7 @@ from ..errors import ProblemError
 from ..model.plant import Plant
 from ..model.uncertainty import Box
 from .messages import first_error
+from .route import build_train
 from .specs import (REGISTRY, DesignSpec, H2Spec, HinfSpec, LmiRegionSpec, LqrSpec, MpcSpec, OpenLoopSpec,
                     OutputFeedbackSpec, PlaceSpec, PlantSpec, RobustPlaceSpec, SimulationSpec, SweepSpec,
                     UncertaintySpec, methods, problem_model, register, unregister)
@@ -48,6 +49,9 @@ class Problem:
     box: Box | None = None
     sweep: SweepSpec | None = None
     path: str | None = None
+    train: Any = None
+    """The real train over the route (:class:`~locodesign.model.nonlinear.NonlinearTrain`) when the
+    file has [route], [resistance] or [couplers]; then ``plant`` is its linearisation at the cruise speed."""
 
     def design_spec(self, name: str):
         for spec in self.designs:
@@ -124,9 +128,12 @@ def problem_from_dict(data: dict, path: str | None = None) -> Problem:
     if spec.sensors is not None:
         plant = _with_sensors(plant, spec.sensors)
     box = spec.uncertainty.build() if spec.uncertainty else None
+    plant, train = build_train(spec, plant)
     _check_against_plant(spec, plant)
     _check_run_sizes(spec)
-    return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path)
+    if train is not None:
+        _check_route_work(spec, train.route.t_max)
+    return Problem(plant, tuple(spec.design), spec.simulation, box, spec.sweep, path, train)
 
 
 def _check_sizes(value, key: str) -> None:
@@ -172,6 +179,15 @@ def _check_run_sizes(spec) -> None:
             raise ProblemError(f"t_final / dt x (horizon x scenarios)^2 = {work:.3g}, more than the "
                                f"{limits.MAX_MPC_WORK:.3g} a closed-loop run may cost; shorten simulation.t_final "
                                "or the horizon", key=f"design[{i}].horizon")
+
+
+def _check_route_work(spec, t_max: float) -> None:
+    """Every MPC design's run over the route within the cap on one closed-loop run's cost."""
+    for i, d in enumerate(spec.design):
+        if d.method == "mpc" and closed_loop_work(d, t_max) > limits.MAX_MPC_WORK:
+            raise ProblemError(f"route t_max / dt x (horizon x scenarios)^2 = {closed_loop_work(d, t_max):.3g}, more "
+                               f"than the {limits.MAX_MPC_WORK:.3g} a closed-loop run may cost; shorten [route] "
+                               "t_max or the horizon", key=f"design[{i}].horizon")
 
 
 def closed_loop_work(spec, t_final: float) -> float:

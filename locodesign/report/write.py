@@ -21,6 +21,8 @@ FIGURES = {
     "bode.png": "Bode (paper Figs. 3 and 6)",
     "root_locus.png": "Root locus (paper Fig. 4)",
     "poles.png": "Pole map",
+    "route.png": "Along the route on the nonlinear train: engine speed and limits, traction, coupler force, grade",
+    "route_each.png": "Each design along the route: every unit's speed, traction, every coupler's force",
 }
 
 
@@ -42,6 +44,11 @@ def draw_figures(result, out: Path) -> list[Path]:
         figures.root_locus_figure(evaluations, out / "root_locus.png"),
         figures.pole_map_figure(evaluations, out / "poles.png"),
     ]
+    train = getattr(result.problem, "train", None)
+    if train is not None:
+        route = train.describe()
+        drawn += [figures.route_figure(evaluations, route, out / "route.png"),
+                  figures.route_each_figure(evaluations, route, out / "route_each.png")]
     return [path for path in drawn if path is not None]
 
 
