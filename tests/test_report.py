@@ -218,3 +218,11 @@ def test_every_file_the_docs_cite_is_in_the_repository():
                 cited.add(str((doc.parent / target).resolve().relative_to(ROOT)))
     missing = sorted(c for c in cited if not (ROOT / c).exists())
     assert cited and not missing, missing
+
+
+def test_every_report_figure_is_an_output_file_a_later_run_replaces():
+    """A figure missing from OWN_FILES would survive into the next run's directory, mixing two runs."""
+    from locodesign.cli.output import is_own_file
+    from locodesign.report.write import FIGURES
+
+    assert all(is_own_file(name) for name in FIGURES), [n for n in FIGURES if not is_own_file(n)]

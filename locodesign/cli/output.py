@@ -26,8 +26,8 @@ from ..errors import ProblemError
 
 # Everything `compare` and `sweep` write; a later run replaces all of it.
 OWN_FILES = ("results.json", "report.md", "report.html", "timings.json", "impulse.png", "initial.png", "step.png",
-             "each_design.png", "bode.png", "root_locus.png", "poles.png", "sweep.json", "sweep.npz", "sweep.md", "sweep.html",
-             "sweep_*.png")
+             "each_design.png", "coupler_forces.png", "bode.png", "root_locus.png", "poles.png", "route.png",
+             "route_each.png", "sweep.json", "sweep.npz", "sweep.md", "sweep.html", "sweep_*.png")
 
 
 def is_own_file(name: str) -> bool:
