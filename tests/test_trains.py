@@ -285,3 +285,27 @@ def test_robust_mpc_takes_the_empty_and_the_loaded_train_as_scenarios(tmp_path):
     for piece, plant in zip(pieces[-2:], (plant_empty, plant_full)):
         Ad, _ = plant.discretize(design.controller.settings.dt)
         assert np.allclose(piece.Ad, piece.task.T @ Ad @ np.linalg.pinv(piece.task.T), atol=1e-12)
+
+
+def test_lqr_with_default_weights_on_a_freight_train_is_polished_to_the_riccati_gain():
+    """Q = I, R = 1 on 1e5 kg units: P is so ill-conditioned that the Schur solve's gain misses the
+    1e-6 check (1.7e-4, found by an independent review); Kleinman's step brings it back."""
+    import control
+
+    plant = {"units": [{"count": 1, "mass": 120e3, "powered": True}, {"count": 4, "mass": [100e3, 25e3]},
+                       {"count": 4, "mass": 60e3}, {"count": 1, "mass": 110e3, "powered": True},
+                       {"count": 4, "mass": 80e3}],
+             "k": 5e6, "coupler_damping": 5e4, "mu": 0.002, "g": 9.8}
+    problem = problem_from_dict({"plant": plant, "design": [{"name": "lqr", "method": "lqr"}]})
+    design = ld.run_design(problem.plant, problem.design_spec("lqr"), problem.box)
+    assert design.status == "ok" and design.details["newton_polish_steps"] >= 1
+    # Independent: python-control's gain, refined here by two Newton (Kleinman) steps of scipy's own.
+    from scipy.linalg import solve_continuous_lyapunov
+
+    A, B = problem.plant.A, problem.plant.B
+    Q, R = np.eye(len(A)), np.eye(B.shape[1])
+    K, _, _ = control.lqr(A, B, Q, R)
+    for _ in range(2):
+        Acl = A - B @ K
+        K = np.linalg.solve(R, B.T @ solve_continuous_lyapunov(Acl.T, -(Q + K.T @ R @ K)))
+    assert np.abs(design.K - K).max() <= 1e-6 * np.abs(K).max()

@@ -9,6 +9,7 @@ from ..analysis.riccati import lyapunov
 from ..design import Certificate
 
 RICCATI_TOL = 1e-6      # relative residuals of the ARE and of K = R^-1 B'P that the certificate accepts
+POLISH_STEPS = 3        # Kleinman steps that may polish a gain that fails the check (quadratic convergence)
 
 
 def riccati_certificate(A, B, Q, R, K) -> Certificate:
@@ -34,3 +35,22 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
                                                  "gain_residual": float(gain_residual), "spectral_abscissa": sa},
                        RICCATI_TOL, "P from the closed-loop Lyapunov equation of K; residuals of the ARE and of "
                        f"K = R^-1 B'P, relative, each <= {RICCATI_TOL:g}")
+
+
+def kleinman_polish(A, B, Q, R, K, check: Certificate) -> tuple[np.ndarray, Certificate, int]:
+    """Polish a stabilising K that fails :func:`riccati_certificate` by Kleinman's Newton step
+    (P from the closed-loop Lyapunov equation of K, then K = R^-1 B'P), at most ``POLISH_STEPS``
+    times, while the gain residual falls: ``(K, its certificate, steps taken)``.
+
+    A solver's gain can miss 1e-6 where the Riccati solution is ill-conditioned (a 14-unit
+    freight train with Q = I, R = 1: Schur's gain residual 1.7e-4); one step from it reaches 4e-9.
+    """
+    steps = 0
+    while not check.passed and steps < POLISH_STEPS and check.checks.get("spectral_abscissa", 1.0) < 0:
+        Acl = A - B @ K
+        K_new = np.linalg.solve(R, B.T @ lyapunov(Acl, Q + K.T @ R @ K))
+        new = riccati_certificate(A, B, Q, R, K_new)
+        if not new.checks.get("gain_residual", np.inf) < check.checks.get("gain_residual", np.inf):
+            break
+        K, check, steps = K_new, new, steps + 1
+    return K, check, steps

@@ -115,7 +115,7 @@ def timings_dict(evaluations) -> dict:
 DETAIL_KEYS = ("gain", "damping", "requested_poles", "achieved_poles", "relative_pole_error", "eigenvector_condition",
                "worst_case", "gain_bound", "h2_cost", "h2_bound", "hinf_bound", "hinf_norm", "region",
                "unconstrained_gain_check", "scenarios", "infeasibility", "F_min", "F_max", "offset_free",
-               "measured", "objective", "rounds", "gain_norm", "alpha", "load_scenarios")
+               "measured", "objective", "rounds", "gain_norm", "alpha", "load_scenarios", "newton_polish_steps")
 
 
 def design_dict(ev: Evaluation, with_metrics: bool = True) -> dict:

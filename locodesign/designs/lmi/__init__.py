@@ -49,7 +49,7 @@ from ...model.region import Region
 from .blocks import region_blocks
 from .._box_check import load_plants
 from .certificate import _certificate, closed_loop_h2_squared, closed_loop_hinf_norm
-from .solve import (HINF_RELAX, IPM_STATES, POLISH_STEPS, Q_FLOOR, LmiProblem, LmiResult, infeasibility_direct,
+from .solve import (HINF_RELAX, IPM_STATES, Q_FLOOR, LmiProblem, LmiResult, infeasibility_direct,
                     solve_lmi)
 
 __all__ = ["closed_loop_h2_squared", "closed_loop_hinf_norm", "disturbance_matrix", "h2", "hinf", "lmi_region",
@@ -229,8 +229,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
     the unpolished residual are reported, and ``lqr`` keeps the answer only if
     it passes the check.
     """
-    from ...analysis.riccati import lyapunov
-    from .._riccati_check import riccati_certificate
+    from .._riccati_check import kleinman_polish, riccati_certificate
 
     problem = LmiProblem(np.asarray(A)[None], np.asarray(B), Region(), "h2", np.eye(len(A)), Qx, R, backend="cvxpy")
     for tol in (1e-10, 1e-12):
@@ -244,12 +243,7 @@ def lqr_by_h2_lmi(A, B, Qx, R):
             break
     primal_dual = float(np.abs(K - result.K).max() / max(np.abs(K).max(), 1e-300))
     unpolished = check.checks.get("gain_residual", float("nan"))
-    steps = 0
-    while not check.passed and steps < POLISH_STEPS and check.checks.get("spectral_abscissa", 1.0) < 0:
-        Acl = A - B @ K
-        K = np.linalg.solve(R, B.T @ lyapunov(Acl, Qx + K.T @ R @ K))
-        check = riccati_certificate(A, B, Qx, R, K)
-        steps += 1
+    K, check, steps = kleinman_polish(A, B, Qx, R, K, check)
     return K, result.solver, {"h2_cost": result.cost, "primal_dual_gain_difference": primal_dual,
                               "newton_polish_steps": steps, "unpolished_gain_residual": unpolished,
                               "lmi_max_eig": max(result.block_max_eig.values()), "solver_tolerance": tol}

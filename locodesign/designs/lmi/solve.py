@@ -20,7 +20,6 @@ from .blocks import NON_STRICT, h2_blocks, hinf_blocks, region_blocks, stacked_b
 Q_FLOOR = 0.01       # Q >= Q_FLOOR I fixes the scale of the homogeneous LMIs (1 left Clarabel "inaccurate")
 EPS = 1e-6 * Q_FLOOR # strictness margin of "< 0" LMIs, on the same scale
 LMI_TOL = 1e-7       # largest eigenvalue a "<= 0" block may have in the numpy re-check
-POLISH_STEPS = 3     # Kleinman steps that may polish the CVXPY LQR gain (quadratic convergence)
 HINF_RELAX = 1.005   # H-infinity designs sit 0.5 % above the infimum gamma, as hinfsyn's suboptimal mode
 
 

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from ...analysis.riccati import RICCATI_SOLVER, riccati_gain
-from .._riccati_check import riccati_certificate
+from .._riccati_check import kleinman_polish, riccati_certificate
 from ...design import Design, SolverInfo
 from ...model.plant import Plant
 from ..weights import lqr_weights
@@ -48,6 +48,9 @@ def lqr(plant: Plant, spec, box=None) -> Design:
         return Design(name=spec.name, method=spec.method, plant=plant, status="failed", solver=solver,
                       message=details.get("message", ""))
     cert = riccati_certificate(A, B, Q, R, K)
+    K, cert, steps = kleinman_polish(A, B, Q, R, K, cert)
+    if steps:   # said: the solver's own gain missed the check, the polished one is what is returned
+        details = dict(details, newton_polish_steps=steps)
     status = "ok" if cert.passed else "failed"
     message = "" if cert.passed else "the returned gain fails the numpy Riccati re-check"
     return Design(name=spec.name, method=spec.method, plant=plant, status=status, K=K, solver=solver, certificate=cert,
