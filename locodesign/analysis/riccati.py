@@ -12,7 +12,15 @@ import numpy as np
 from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 
-RICCATI_SOLVER = "SLICOT sb02md (slycot), else scipy"
+def _solver_name() -> str:
+    try:
+        import slycot  # noqa: F401 (only whether it is there)
+    except ImportError:
+        return "scipy solve_continuous_are (slycot not installed)"
+    return "SLICOT sb02md (slycot)"
+
+
+RICCATI_SOLVER = _solver_name()   # the one that runs here, as the report says
 
 
 def riccati_gain(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
