@@ -313,3 +313,22 @@ def test_poles_far_apart_are_not_repeats():
     assert len(parse_poles([-1e5, -1, -2, -3], 4, 1)) == 4
     with pytest.raises(ValueError, match="repeated 2 times"):
         parse_poles([-1e5, -1, -1, -3], 4, 1)
+
+
+def test_sigterm_leaves_the_output_directory_as_it_was(tmp_path):
+    """Found by fuzzing: `timeout` (SIGTERM) left the staging directory inside DIR; Ctrl-C did not."""
+    import signal
+    import subprocess
+    import sys
+
+    out = tmp_path / "out"
+    out.mkdir()
+    problem = Path(__file__).parents[1] / "problems" / "heavy-haul.toml"   # minutes of work: still running
+    proc = subprocess.Popen([sys.executable, "-m", "locodesign", "compare", str(problem), "--out", str(out)],
+                            stderr=subprocess.PIPE, text=True)
+    first = proc.stderr.readline()          # the first progress line: the run has started its work
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.communicate(timeout=120)[1]
+    assert first and proc.returncode == 143, (first, rest)
+    assert rest.strip().splitlines()[-1] == "error: terminated"
+    assert list(out.iterdir()) == [] and not any(p.name.startswith(".out") for p in tmp_path.iterdir())

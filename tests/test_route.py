@@ -272,7 +272,28 @@ BAD = [
     ({"couplers": {"stiffening": [[0.0, 10.0]]}}, "couplers.stiffening"),
     ({"plant": {"mu": 0.002}}, "plant.mu"),
     ({"design": [{"name": "m", "method": "mpc", "F_max": 10.0}]}, "design[0].v_ref"),
+    # Found by fuzzing, each ran on for minutes: a plan the integrator chatters on, a band thinner
+    # than rounding; and keys the nonlinear MPC would ignore.
+    ({"route": {"lookahead": 1e-4}}, "route.lookahead"),
+    ({"couplers": {"slack": 1e-100}}, "couplers.slack"),
+    ({"design": [{"name": "n", "method": "mpc", "model": "nonlinear", "v_ref": 1.0, "F_max": 10.0,
+                  "backend": "daqp"}]}, "design[0].backend"),
+    ({"design": [{"name": "n", "method": "mpc", "v_ref": 1.0, "F_max": 10.0, "coupler_penalty": 10.0}]},
+     "design[0].coupler_penalty"),
 ]
+
+
+@pytest.mark.slow
+def test_a_stiff_resistance_law_fails_the_route_run_in_bounded_work():
+    """A Davis A of 1e6 N on the paper's 50 kg engine, moving: the integrator's steps shrink without end;
+    the run stops at its evaluation budget and says why (it ran for hours before)."""
+    data = tomllib.loads((PROBLEMS / "route.toml").read_text())
+    data["resistance"]["A"] = 1e6
+    data["design"] = [d for d in data["design"] if d["name"] == "lqr"]
+    problem = problem_from_dict(data)
+    design = ld.run_design(problem.plant, problem.design_spec("lqr"), problem.box)
+    with pytest.raises(RuntimeError, match="evaluations of its model"):
+        simulate(problem.train, np.array([0.0, 0.1, 0.0, 0.1]), (0.0, 10.0), lambda t, x, z: (-design.K @ x, ()))
 
 
 @pytest.mark.parametrize("change, key", BAD)

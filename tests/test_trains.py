@@ -309,3 +309,25 @@ def test_lqr_with_default_weights_on_a_freight_train_is_polished_to_the_riccati_
         Acl = A - B @ K
         K = np.linalg.solve(R, B.T @ solve_continuous_lyapunov(Acl.T, -(Q + K.T @ R @ K)))
     assert np.abs(design.K - K).max() <= 1e-6 * np.abs(K).max()
+
+
+@pytest.mark.parametrize("uncertainty, key", [
+    ({"mass": [{"units": [1, 3], "range": [20.0, 80.0]}, {"units": [2, 4], "range": [30.0, 40.0]}]},
+     "uncertainty.mass[1].units"),
+    ({"mass": [{"units": [1, 1], "range": [1e-300, 1e-300]}]}, "uncertainty.mass[0].range"),
+])
+def test_overlapping_or_absurd_load_ranges_are_refused(tmp_path, capsys, uncertainty, key):
+    """Found by fuzzing: an overlap silently took the later range; 1e-300 kg made a sweep say "met"."""
+    path = tmp_path / "bad.toml"
+    ranges = ", ".join("{ units = %s, range = [%r, %r] }" % (m["units"], *m["range"]) for m in uncertainty["mass"])
+    path.write_text(LOADS.replace("mass = [{ units = [1, 4], range = [20.0, 80.0] }]", f"mass = [{ranges}]"))
+    assert main(["eig", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0]
+
+
+def test_a_mass_below_a_gram_is_refused(tmp_path, capsys):
+    path = tmp_path / "tiny.toml"
+    path.write_text("[plant]\nM1 = 50.0\nM2 = 1e-300\n[[design]]\nname = \"o\"\nmethod = \"open-loop\"\n")
+    assert main(["eig", str(path)]) == 2
+    assert "plant.M2" in capsys.readouterr().err

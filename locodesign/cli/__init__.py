@@ -88,10 +88,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``timeout``, ``kill``, a CI runner): unwound like Ctrl-C, so that the output
+    directory's staging area is removed and DIR stays as it was."""
+
+
+def _raise_terminated(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run one command; returns the exit status (see the module doc)."""
+    import signal
+
     import numpy as np
 
+    try:
+        previous = signal.signal(signal.SIGTERM, _raise_terminated)
+    except ValueError:   # not the main thread (a library caller): leave signals alone
+        previous = None
     try:
         with warnings.catch_warnings(), np.errstate(all="ignore"):
             warnings.simplefilter("ignore")
@@ -100,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     except ProblemError as e:
         print(f"error: {e.one_line()}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Terminated:
+        print("error: terminated", file=sys.stderr)
+        return 143
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)
         return 130
@@ -113,6 +131,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: internal error, please report it: {clip(f'{type(e).__name__}: {e}', limits.MAX_ERROR_CHARS)}",
               file=sys.stderr)
         return EXIT_INTERNAL
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def _load(path: str):

@@ -35,6 +35,10 @@ from .route import A_SMOOTHING_SPEED, CouplerLaw, Davis, Route
 
 EVENT_TOLERANCE = 1e-10   # m: a kink this close to the restart state is the one just crossed
 MAX_RESTARTS = 200_000    # kink restarts of one run (a chattering coupler would otherwise never end)
+# Evaluations of the train's right-hand side per simulated second (at least one second's worth per
+# call): a route run of the paper's train takes about 400; a stiff law (a Davis A of 1e6 N on a
+# 50 kg engine) would otherwise step on for hours.  Beyond it the run fails, and says why.
+MAX_RHS_PER_SECOND = 20_000
 
 
 @dataclass(frozen=True)
@@ -292,9 +296,13 @@ def simulate(train: NonlinearTrain, x0, t_span, control, z0=None, t_eval=None, s
     t0, t1 = float(t_span[0]), float(t_span[1])
     t_eval = np.array([t0, t1]) if t_eval is None else np.asarray(t_eval, dtype=float)
     nfev = [0]
+    budget = MAX_RHS_PER_SECOND * max(1.0, t1 - t0)
 
     def fun(t, y):
         nfev[0] += 1
+        if nfev[0] > budget:
+            raise RuntimeError(f"the train's integration needed more than {budget:.3g} evaluations of its "
+                               f"model by t = {t:.6g} s (a stiff resistance or coupler law): not finished")
         F, dz = control(t, y[:n], y[n:])
         return np.concatenate([train.rhs(y[:n], F), np.asarray(dz, dtype=float)])
 

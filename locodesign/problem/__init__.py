@@ -221,10 +221,15 @@ def _check_against_plant(spec, plant: Plant) -> None:
     if spec.simulation.x0 is not None and len(spec.simulation.x0) != plant.n_states:
         raise ProblemError(f"has {len(spec.simulation.x0)} entries, expected {plant.n_states} (one per state "
                            f"{', '.join(plant.state_names)})", key="simulation.x0")
-    for i, load in enumerate(spec.uncertainty.mass if spec.uncertainty is not None else []):
+    loads = spec.uncertainty.mass if spec.uncertainty is not None else []
+    for i, load in enumerate(loads):
         if load.units[1] >= plant.n_units:
             raise ProblemError(f"unit {load.units[1]} does not exist: the train has units 0 to {plant.n_units - 1}",
                                key=f"uncertainty.mass[{i}].units")
+        for j, earlier in enumerate(loads[:i]):   # a unit in two blocks would take the later range unsaid
+            if load.units[0] <= earlier.units[1] and earlier.units[0] <= load.units[1]:
+                raise ProblemError(f"units {load.units} overlap uncertainty.mass[{j}] ({earlier.units}): give each "
+                                   "unit one range", key=f"uncertainty.mass[{i}].units")
     if spec.sweep is not None and spec.sweep.trains and (spec.uncertainty is None or not spec.uncertainty.mass):
         raise ProblemError("sampled trains need uncertain loads: [uncertainty] mass = [{ units = [first, last], "
                            "range = [low, high] }]", key="sweep.trains")

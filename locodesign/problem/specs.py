@@ -31,6 +31,10 @@ from ..model.plant import Plant
 from ..model.uncertainty import Box, Interval, LoadRange
 
 Positive = Annotated[float, Field(gt=0)]
+# A unit's mass, kg: a gram to a million tonnes. Below that the model's numbers under- and
+# overflow (1e-300 kg gave spectral abscissae of exactly 0 that a sweep took for "met").
+Mass = Annotated[float, Field(ge=1e-3, le=1e9)]
+Slack = Annotated[float, Field(ge=0, le=1.0)]
 NonNegative = Annotated[float, Field(ge=0)]
 NonPositive = Annotated[float, Field(le=0)]
 Seed = Annotated[int, Field(ge=0)]          # numpy's generators take no negative seed
@@ -50,7 +54,7 @@ class UnitBlockSpec(Spec):
 
     count: Annotated[int, Field(ge=1, le=limits.MAX_UNITS)]
     """How many units the block has."""
-    mass: Positive | Annotated[list[Positive], Field(min_length=1)]
+    mass: Mass | Annotated[list[Mass], Field(min_length=1)]
     """Mass of each unit, kg: one number, or a pattern repeated along the block (``[25e3, 100e3]``: empty,
     loaded, empty, ...)."""
     powered: bool = False
@@ -65,11 +69,11 @@ class UnitBlockSpec(Spec):
 class PlantSpec(Spec):
     """``[plant]``: paper Table 1 by default; ``masses`` / ``k`` lists, or ``units`` blocks, make a train."""
 
-    M1: Positive | None = None
+    M1: Mass | None = None
     """Engine mass, kg (paper: 50)."""
-    M2: Positive | None = None
+    M2: Mass | None = None
     """Car mass, kg (paper: 25)."""
-    masses: list[Positive] | None = Field(None, min_length=1, max_length=limits.MAX_UNITS)
+    masses: list[Mass] | None = Field(None, min_length=1, max_length=limits.MAX_UNITS)
     """Mass of every unit, engine first, kg (instead of M1 and M2)."""
     units: list[UnitBlockSpec] | None = Field(None, min_length=1)
     """A long train as blocks, head first: ``[{ count = 1, mass = 120e3, powered = true }, { count = 48,
@@ -136,7 +140,7 @@ class LoadSpec(Spec):
 
     units: Annotated[list[Annotated[int, Field(ge=0)]], Field(min_length=2, max_length=2)]
     """``[first, last]``: the units (indices from 0, both included) whose mass is uncertain."""
-    range: Annotated[list[Positive], Field(min_length=2, max_length=2)]
+    range: Annotated[list[Mass], Field(min_length=2, max_length=2)]
     """``[low, high]`` of each such unit's mass, kg (empty to fully loaded)."""
     each: bool = True
     """Each unit its own mass in the range (wagons loaded independently); false: one mass for the block."""
@@ -285,9 +289,10 @@ class RouteSpec(Spec):
     """Acceleration and deceleration of the planned run, m/s^2 (its braking curves use half of it)."""
     margin: NonNegative = 0.02
     """The planned speed stays this far below every limit, m/s."""
-    lookahead: Positive = 2.0
+    lookahead: Annotated[float, Field(ge=0.1, le=1e3)] = 2.0
     """The planned run and an MPC's target take the target speed this many seconds ahead (the time
-    constant the planned speed follows it with), s."""
+    constant the planned speed follows it with), s; at least 0.1 s (a shorter one makes the plan a
+    step the integrator chatters on)."""
     unit_spacing: NonNegative = 1.0
     """Distance between neighbouring units' centres, m: where each unit meets the grade and the limits."""
     t_max: Positive | None = None
@@ -326,9 +331,18 @@ class ResistanceSpec(Spec):
 class CouplersSpec(Spec):
     """``[couplers]``: slack (a dead band) and an optional stiffening law of the couplers."""
 
-    slack: NonNegative | list[NonNegative] = 0.0
+    slack: Slack | list[Slack] = 0.0
     """Total free travel of each coupler, m (|deflection| <= slack / 2 carries no spring force): one
-    number or one per coupler."""
+    number or one per coupler; 0 (none) or at least a micrometre (a band thinner than that makes a
+    restart of the integration at every rounding of the deflection)."""
+
+    @field_validator("slack")
+    @classmethod
+    def _a_real_band(cls, value):
+        for v in value if isinstance(value, list) else [value]:
+            if 0 < v < 1e-6:
+                raise ValueError(f"a slack of {v:g} m: 0 for none, or at least 1e-6 m")
+        return value
     stiffening: list[Pair] = []
     """``[[travel m, stiffness N/m], ...]``: beyond the slack by that travel the spring has that
     stiffness (piecewise linear, the same in tension and compression, every coupler); below the
@@ -760,6 +774,21 @@ class MpcSpec(DesignSpec):
         if self.robust and self.move_block > 1:
             raise ProblemError("move_block is the nominal MPC's; the multi-stage MPC holds its branches' moves "
                                "for branch_block steps", key=f"{where}.move_block")
+        if self.coupler_penalty is not None and self.coupler_force_max is None:
+            raise ProblemError("penalises the coupler force limits: give coupler_force_max", key=f"{where}.coupler_penalty")
+        if self.model == "nonlinear":   # refused here, before any work (the NMPC would ignore them)
+            if self.v_ref is None:
+                raise ProblemError('model = "nonlinear" drives the speed task: give v_ref', key=f"{where}.v_ref")
+            if self.robust:
+                raise ProblemError('model = "nonlinear" has no scenarios: robust = true needs the linear model',
+                                   key=f"{where}.robust")
+            if problem.sensors is not None:
+                raise ProblemError('model = "nonlinear" needs the full state: it has no estimator for [sensors]',
+                                   key=f"{where}.model")
+            for key in ("backend", "move_block"):
+                if key in self.model_fields_set:
+                    raise ProblemError(f'model = "nonlinear" solves its NLP with IPOPT: {key} is the linear '
+                                       "MPC's and would be ignored", key=f"{where}.{key}")
         if self.robust and self.backend == "clipped-lqr":
             raise ProblemError("clipped LQR has no scenarios: robust = true needs a QP backend (daqp, casadi, "
                                "cvxpy)", key=f"{where}.robust")
