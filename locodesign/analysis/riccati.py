@@ -13,9 +13,9 @@ from scipy.linalg import solve_continuous_are, solve_continuous_lyapunov
 
 
 def _solver_name() -> str:
-    try:
-        import slycot  # noqa: F401 (only whether it is there)
-    except ImportError:
+    from importlib.util import find_spec
+
+    if find_spec("slycot") is None:
         return "scipy solve_continuous_are (slycot not installed)"
     return "SLICOT sb02md (slycot)"
 
