@@ -7,8 +7,6 @@ Run:  python bench/designs.py
 from __future__ import annotations
 
 import json
-import statistics
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,18 +14,9 @@ import numpy as np
 import locodesign as ld
 from locodesign.analysis.riccati import riccati_gain
 from locodesign.problem import LqrSpec
+from timing import median_time as timed
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def timed(fn, repeat: int) -> float:
-    fn()  # warm up (imports, JIT of CasADi functions)
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def main() -> None:

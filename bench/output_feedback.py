@@ -18,27 +18,16 @@ from __future__ import annotations
 
 import json
 import statistics
-import time
 from dataclasses import replace
 
 import locodesign as ld
 from locodesign.model.sensors import Sensors
 from locodesign.problem import HinfSpec, LqrSpec
 from locodesign.problem.specs import StructuredSpec
+from timing import median_time
 
 # Q on the deflection and the velocities (the sensors cannot see the position), R on the force.
 Q_RELATIVE = [[10.0, 0.0, -10.0, 0.0], [0.0, 1.0, 0.0, 0.0], [-10.0, 0.0, 10.0, 0.0], [0.0, 0.0, 0.0, 1.0]]
-
-
-def median_time(fn, repeat: int) -> float:
-    """Median wall time of ``fn()`` in seconds, after one warm-up call (imports)."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _hinf_output():

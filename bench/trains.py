@@ -20,7 +20,6 @@ Run:  python bench/trains.py        (the last line is JSON)
 from __future__ import annotations
 
 import json
-import statistics
 import sys
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ import numpy as np
 import locodesign as ld
 from locodesign.problem import problem_from_dict
 from threadpoolctl import threadpool_limits
+from timing import median_time
 
 
 def heavy_train(n_units: int, cars: int | None = None) -> dict:
@@ -43,17 +43,6 @@ def heavy_train(n_units: int, cars: int | None = None) -> dict:
 
 
 BOX = {"mu": [0.001, 0.004], "k": [4e6, 6e6]}
-
-
-def median_time(fn, repeat: int) -> float:
-    """Median wall time of ``fn()`` in seconds, after one warm-up call."""
-    fn()
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
 
 
 def _problem(n_units: int, designs: list[dict], sweep: dict | None = None):
