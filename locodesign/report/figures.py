@@ -86,6 +86,16 @@ def _s_axes(ax, title=None):
     ax.grid(True, alpha=0.3)
 
 
+def _plot_forces(ax, x, F, color, ev, labels=None):
+    """Every powered unit's force against ``x`` (time or position): the first solid, the others
+    dashed apart; an MPC's moves as the steps it holds them for. ``labels``: one per unit or None."""
+    F = np.asarray(F).reshape(len(x), -1)
+    for j in range(F.shape[1]):
+        ax.plot(x, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
+                drawstyle="steps-post" if ev.method == "mpc" else "default",
+                label=None if labels is None else labels[j])
+
+
 def draw_response(evaluations, kind: str, title: str | None = None):
     """v1, coupler deflection and F of one response kind, every design overlaid (one colour each)."""
     palette = colors(evaluations)
@@ -97,10 +107,7 @@ def draw_response(evaluations, kind: str, title: str | None = None):
         color = palette[ev.name]
         axes[0].plot(r.t, _shown(r.v1), color=color, label=label(ev))
         axes[1].plot(r.t, _shown(r.deflection), color=color, label=label(ev))
-        F = r.F.reshape(len(r.t), -1)
-        for j in range(F.shape[1]):
-            axes[2].plot(r.t, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
-                         label=label(ev), drawstyle="steps-post" if ev.method == "mpc" else "default")
+        _plot_forces(axes[2], r.t, r.F, color, ev, [label(ev)] * np.size(r.F[0]))
     for ax, text in zip(axes, ("v1 (m/s)", "x1 - x2 (m)", "F (N), one line per powered unit")):
         ax.set_ylabel(text)
         ax.grid(True, alpha=0.3)
@@ -129,13 +136,11 @@ def draw_per_design(evaluations, kind: str, title: str):
     for (ax_f, ax_d, ax_v), ev in zip(axes, rows):
         r = ev.responses[kind]
         color = palette[ev.name]
-        F = r.F.reshape(len(r.t), -1)
         names = ev.design.plant.input_names if ev.design is not None else ()
-        for j in range(F.shape[1]):
-            ax_f.plot(r.t, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
-                      drawstyle="steps-post" if ev.method == "mpc" else "default",
-                      label=plot_label(names[j]) if F.shape[1] > 1 and j < len(names) else None)
-        if F.shape[1] > 1:
+        units = np.size(r.F[0])
+        _plot_forces(ax_f, r.t, r.F, color, ev, [plot_label(names[j]) if units > 1 and j < len(names) else None
+                                                 for j in range(units)])
+        if units > 1:
             ax_f.legend(fontsize=7)
         policy = getattr(ev.design, "controller", None)
         if policy is not None:
@@ -417,10 +422,7 @@ def draw_route(evaluations, route: dict, title: str = "Along the route, on the n
         r = ev.route
         color = palette[ev.name]
         axes[0].plot(r.position, _shown(r.x[:, 1]), color=color, label=label(ev))
-        F = r.F.reshape(len(r.t), -1)
-        for j in range(F.shape[1]):
-            axes[1].plot(r.position, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
-                         drawstyle="steps-post" if ev.method == "mpc" else "default", label=label(ev))
+        _plot_forces(axes[1], r.position, r.F, color, ev, [label(ev)] * np.size(r.F[0]))
         if r.coupler_force.shape[1]:
             axes[2].plot(r.position, _shown(r.coupler_force.max(axis=1)), color=color, label=label(ev))
             if r.coupler_force.shape[1] > 1:
@@ -467,10 +469,7 @@ def draw_route_each(evaluations, route: dict, title: str = "Each design along th
         for i in range(V.shape[1]):
             ax_v.plot(r.position, _shown(V[:, i]), color=color, lw=1.2 if i == 0 else 0.6,
                       alpha=1.0 if i == 0 else 0.6)
-        F = r.F.reshape(len(r.t), -1)
-        for j in range(F.shape[1]):
-            ax_f.plot(r.position, _shown(F[:, j]), color=color, ls="-" if j == 0 else (0, (4, 1 + j)),
-                      drawstyle="steps-post" if ev.method == "mpc" else "default")
+        _plot_forces(ax_f, r.position, r.F, color, ev)
         for j in range(r.coupler_force.shape[1]):
             ax_c.plot(r.position, _shown(r.coupler_force[:, j]), color=color, lw=0.7)
         ax_v.set_ylabel(f"{label(ev)}\n({plot_label(ev.route.status)})\nv (m/s)", fontsize=8)
