@@ -2,7 +2,8 @@
 
 Linear designs are vectorised: the modal metrics come from
 :class:`~locodesign.analysis.spectrum.CharPolyGrid` (exact characteristic polynomials
-over the grid) and closed-form quartic roots, in chunks that bound memory;
+over the grid) and closed-form quartic roots, or roots tracked along the grid
+(:func:`~locodesign.analysis.spectrum.tracked_roots`) for trains, in chunks that bound memory;
 the response metrics from a batched exact simulation (``expm`` of every
 closed loop, powers by doubling).  MPC designs run closed-loop simulations,
 one per point, in worker processes.
@@ -37,6 +38,9 @@ BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THR
 MODAL_CHUNK = 125_000                   # points per chunk of the vectorised modal sweep (~60 MB of work arrays)
 RESPONSE_BATCH_VALUES = 41_000_000      # samples x points x states of one batch of responses (~330 MB)
 SCHEDULER_TIMEOUT_S = 5                 # to connect to --scheduler; then it is refused
+TRACKED_STATES = 24                     # larger: eigvals (a 12-unit train's polynomial roots are too ill-conditioned)
+TRACK_CHUNK_ROOTS = 8192                # tracked roots per step of one chunk (128 kB of iterates)
+TRACK_MIN_LINE = 8                      # shorter grid lines: eigvals at every point
 ZOH_CHUNK = 20_000                      # points per stacked expm of the sampled-data modal sweep (~10 MB)
 
 
@@ -148,21 +152,36 @@ def _modal_from_roots(roots, tol, region: Region | None):
 
 
 def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
-    """Spectral abscissa, minimum damping and in-region flag on the tensor grid (n_mu, n_k)."""
-    from .analysis.spectrum import CharPolyGrid, quartic_roots
+    """Spectral abscissa, minimum damping and in-region flag on the tensor grid (n_mu, n_k).
+
+    Exact characteristic polynomials over the grid (:class:`CharPolyGrid`); their roots by
+    Ferrari's formula for 4 states, tracked along k from exact eigenvalues every few points
+    (:func:`tracked_roots`, every root verified) up to ``TRACKED_STATES``; numpy's eigvals
+    beyond, where a polynomial's roots are too ill-conditioned to be worth following."""
+    from .analysis.spectrum import SEED_EVERY, CharPolyGrid, quartic_roots, tracked_roots
 
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
-    if plant.n_states != 4:
+    n = plant.n_states
+    if n > TRACKED_STATES or (n != 4 and len(ks) < TRACK_MIN_LINE):
         M, Kk = np.meshgrid(mus, ks, indexing="ij")
         return modal_metrics_points(plant, K, M.ravel(), Kk.ravel(), region, grid_shape=(len(mus), len(ks)))
     tol = rigid_tolerance(plant.A)
     out = [np.empty((len(mus), len(ks))) for _ in MODAL_METRICS]
     poly = CharPolyGrid(plant, K, (mus.min(), mus.max()), (ks.min(), ks.max()))
-    rows = max(1, MODAL_CHUNK // max(1, len(ks)))
+    BK = plant.B @ K
+    # 4 states: chunks of MODAL_CHUNK points; tracking: chunks whose lines' iterates (rows x
+    # seeds x n) stay in cache, which makes a Newton pass 2.5 times faster than on one chunk
+    seeds = -(-len(ks) // SEED_EVERY)
+    rows = max(1, MODAL_CHUNK // max(1, len(ks)) if n == 4 else TRACK_CHUNK_ROOTS // (seeds * n))
 
     def work(start):
         stop = min(start + rows, len(mus))
-        roots = quartic_roots(poly.on_grid(mus[start:stop], ks))
+        coeffs = poly.on_grid(mus[start:stop], ks)
+        if n == 4:
+            roots = quartic_roots(coeffs)
+        else:
+            block = mus[start:stop]
+            roots, _ = tracked_roots(coeffs, ks, lambda i, j: np.linalg.eigvals(plant.A_at(block[i], ks[j]) - BK))
         for arr, values in zip(out, _modal_from_roots(roots, tol, region)):
             arr[start:stop] = values
 

@@ -1,11 +1,14 @@
 """Closed-loop spectra of many plants at once (sweeps over mu and k).
 
-For 4 states (the engine-car model) the characteristic polynomial of each
-``A(mu, k) - BK`` comes from traces of its powers (Newton's identities) and
-its roots from Ferrari's closed form, polished by two Newton steps on the
-polynomial: all vectorised over the grid, with no per-point LAPACK call.
-Other sizes use numpy's batched ``eigvals``.  Both are checked against
-``numpy.linalg.eigvals`` in tests and in ``bench/sweep.py``.
+The characteristic polynomial of each ``A(mu, k) - BK`` is exact and cheap over a
+grid (:class:`CharPolyGrid`).  For 4 states (the engine-car model) its coefficients
+come from traces of powers (Newton's identities) and its roots from Ferrari's closed
+form, polished by Newton steps: all vectorised over the grid, with no per-point LAPACK
+call.  Up to 12 units, the roots are tracked along each grid line from exact
+eigenvalues every few points (:func:`tracked_roots`: Newton on all roots at once,
+every root verified by inclusion disks, numpy's eigvals wherever that fails).  Larger
+trains use numpy's batched ``eigvals``.  All are checked against
+``numpy.linalg.eigvals`` in tests and in ``bench/sweep.py`` / ``bench/trains.py``.
 """
 
 from __future__ import annotations
@@ -98,27 +101,28 @@ def quartic_roots(c: np.ndarray, polish: int = 1) -> np.ndarray:
 class CharPolyGrid:
     """The characteristic polynomial of ``A(mu, k) - BK`` as an exact polynomial in (mu, k).
 
-    Every entry of ``A(mu, k)`` is affine in mu and in k, so each coefficient
-    of ``det(sI - A + BK)`` is a polynomial of degree <= n in each of them.  It
-    is interpolated exactly on an (n+1) x (n+1) Chebyshev grid of the box (in
-    coordinates scaled to [-1, 1], where the interpolation is well conditioned)
+    ``A(mu, k) = A0 + mu A_mu + k A_k``, so each coefficient of ``det(sI - A + BK)``
+    is a polynomial in mu of degree <= rank(A_mu) and in k of degree <= rank(A_k)
+    (a rank-r update changes a determinant by an r x r one).  It is interpolated
+    exactly on a Chebyshev grid of that size in the box (in coordinates scaled to
+    [-1, 1], in the Chebyshev basis, where interpolation is perfectly conditioned)
     and then evaluated anywhere -- over a tensor grid by two matrix products.
     """
 
     def __init__(self, plant, K: np.ndarray, mu_range: tuple[float, float], k_range: tuple[float, float]):
+        from numpy.polynomial.chebyshev import chebvander
+
         n = plant.n_states
         self.n = n
         self.mu_range, self.k_range = mu_range, k_range
-        nodes = np.cos(np.pi * (np.arange(n + 1) + 0.5) / (n + 1))     # Chebyshev nodes in (-1, 1)
-        mu = self._unscale(nodes, mu_range)
-        k = self._unscale(nodes, k_range)
-        M, Kk = np.meshgrid(mu, k, indexing="ij")
-        A = plant.A_at(M, Kk) - (plant.B @ K)[None, None]
-        coeffs = _poly(A)                                                   # (n+1, n+1, n)
-        V = np.vander(nodes, n + 1, increasing=True)                        # V[i, a] = node_i^a
-        Vi = np.linalg.inv(V)
-        # coeffs[i, j, c] = sum_ab V[i, a] G[a, b, c] V[j, b]  ->  G = Vi coeffs Vi'
-        self.G = np.einsum("ai,ijc,bj->abc", Vi, coeffs, Vi)
+        _, A_mu, A_k = plant.affine_split()
+        self.degrees = (int(np.linalg.matrix_rank(A_mu)), int(np.linalg.matrix_rank(A_k)))
+        nodes = [np.cos(np.pi * (np.arange(d + 1) + 0.5) / (d + 1)) for d in self.degrees]   # in (-1, 1)
+        M, Kk = np.meshgrid(self._unscale(nodes[0], mu_range), self._unscale(nodes[1], k_range), indexing="ij")
+        coeffs = _poly(plant.A_at(M, Kk) - (plant.B @ K)[None, None])        # (d_mu+1, d_k+1, n)
+        Vm, Vk = (np.linalg.inv(chebvander(t, d)) for t, d in zip(nodes, self.degrees))
+        # coeffs[i, j, c] = sum_ab T_a(t_i) G[a, b, c] T_b(t_j)  ->  G = Vm^-1 coeffs Vk^-T
+        self.G = np.einsum("ai,ijc,bj->abc", Vm, coeffs, Vk)
 
     @staticmethod
     def _scale(x, rng):
@@ -130,17 +134,198 @@ class CharPolyGrid:
         lo, hi = rng
         return 0.5 * (lo + hi) + 0.5 * (hi - lo) * t
 
+    def _bases(self, mus, ks):
+        from numpy.polynomial.chebyshev import chebvander
+
+        return (chebvander(self._scale(mus, self.mu_range), self.degrees[0]),
+                chebvander(self._scale(ks, self.k_range), self.degrees[1]))
+
     def on_grid(self, mus, ks) -> np.ndarray:
         """Coefficients (len(mus), len(ks), n) on the tensor grid."""
-        Vm = np.vander(self._scale(mus, self.mu_range), self.n + 1, increasing=True)
-        Vk = np.vander(self._scale(ks, self.k_range), self.n + 1, increasing=True)
+        Vm, Vk = self._bases(mus, ks)
         return np.einsum("ia,abc,jb->ijc", Vm, self.G, Vk, optimize=True)
 
     def at(self, mus, ks) -> np.ndarray:
         """Coefficients (len, n) at scattered points."""
-        Vm = np.vander(self._scale(mus, self.mu_range), self.n + 1, increasing=True)
-        Vk = np.vander(self._scale(ks, self.k_range), self.n + 1, increasing=True)
+        Vm, Vk = self._bases(mus, ks)
         return np.einsum("ia,abc,ib->ic", Vm, self.G, Vk, optimize=True)
+
+
+SEED_EVERY = 32          # exact eigenvalues at every 32nd point of a line; Newton along the line between
+ROOT_RADIUS = 1e-7       # accepted inclusion radius of every root, relative to the largest root (a
+                         # bound: the roots of a 10-unit train's grid agree with eigvals to 4e-14)
+MAX_NEWTON = 6           # Newton steps per point at most (mostly 1: the extrapolation is that close)
+EXTRAPOLATION_ORDER = 4  # cubic along the line: 4e-11 of the largest root on a 10-unit train's grid
+GIVE_UP = 0.25           # a step that needs the fallback at more points than this ends the tracking
+
+
+def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact) -> tuple[np.ndarray, int]:
+    """All roots of monic polynomials given on lines of points, tracked along each line.
+
+    ``coeffs`` (P, L, n) are the coefficients (without the leading 1) at L points of each of P
+    lines, ``along`` (L,) the parameter along the lines, ``exact(i, j)`` the matrix
+    eigenvalues (len(i), n) at points ``(i, j)`` (numpy's eigvals).  Every ``SEED_EVERY``-th
+    point takes ``exact``; from there Newton's method runs on all n roots at once, from their
+    Lagrange extrapolation along the line.  Every root it returns is verified: the disk of
+    radius ``n |p(z)/p'(z)|`` around an iterate z holds a root of p (Horner's rounding bound
+    added to |p|), and when the n disks of a point are disjoint and each is within
+    ``ROOT_RADIUS`` of the point's largest root, every root is inside its own disk.  Points that
+    fail (a double root, a pair leaving the real axis) take ``exact`` -- matched to the tracked
+    order, so that tracking goes on.  The seeds also check the polynomials themselves: their
+    exact eigenvalues must pass the same test, or every point takes ``exact``.
+
+    Returns ``(roots (P, L, n), points that took exact)``.
+    """
+    P, L, n = coeffs.shape
+    roots = np.empty((P, L, n), dtype=complex)
+    monic = np.concatenate([np.ones((P, L, 1)), coeffs], axis=-1)
+    seeds = np.arange(0, L, SEED_EVERY)
+    rows = np.repeat(np.arange(P), len(seeds))
+    roots[:, seeds] = exact(rows, np.tile(seeds, P)).reshape(P, len(seeds), n)
+    if not _newton_verified(monic[:, seeds], roots[:, seeds], iterations=0)[1].all():
+        # the interpolated polynomials do not fit the matrices: no tracking, eigvals everywhere
+        rest = np.setdiff1d(np.arange(L), seeds)
+        roots[:, rest] = exact(np.repeat(np.arange(P), len(rest)), np.tile(rest, P)).reshape(P, len(rest), n)
+        return roots, P * L
+    fallback = P * len(seeds)
+    for step in range(1, SEED_EVERY):
+        cols = seeds + step
+        cols = cols[cols < L]
+        if len(cols) == 0:
+            break
+        guess = _extrapolate(roots, along, cols, min(step, EXTRAPOLATION_ORDER))
+        z, ok = _newton_verified(monic[:, cols], guess, iterations=MAX_NEWTON)
+        if not ok.all():
+            i, j = np.nonzero(~ok)
+            if len(i) > GIVE_UP * ok.size:   # not a polynomial family Newton can follow: stop tracking
+                rest = np.flatnonzero(np.arange(L) % SEED_EVERY >= step)
+                roots[:, rest] = exact(np.repeat(np.arange(P), len(rest)),
+                                       np.tile(rest, P)).reshape(P, len(rest), n)
+                return roots, fallback + P * len(rest)
+            z[i, j] = _matched(exact(i, cols[j]), guess[i, j])
+            fallback += len(i)
+        roots[:, cols] = z
+    return roots, fallback
+
+
+def _extrapolate(roots, along, cols, order):
+    """Lagrange extrapolation of each root from the ``order`` points before ``cols`` on its line."""
+    past = [cols - d for d in range(1, order + 1)]
+    guess = np.zeros(roots.shape[:1] + (len(cols),) + roots.shape[2:], dtype=complex)
+    for a, ca in enumerate(past):
+        w = np.ones(len(cols))
+        for b, cb in enumerate(past):
+            if a != b:
+                w = w * (along[cols] - along[cb]) / (along[ca] - along[cb])
+        guess += w[None, :, None] * roots[:, ca]
+    return guess
+
+
+def _newton_verified(monic, z, iterations: int):
+    """``(z, ok)``: z after Newton steps -- at each point until its inclusion radii are small
+    enough, at most ``iterations`` (0: z as given, only checked) -- and whether every point's
+    roots are inside disjoint inclusion disks (see :func:`tracked_roots`)."""
+    shape, n = z.shape[:-1], z.shape[-1]
+    monic, z = monic.reshape(-1, n + 1), z.reshape(-1, n).copy()
+    radius = np.empty(z.shape)
+    todo = slice(None)
+    for _ in range(max(iterations, 1)):
+        zt, step, rad = _newton_step(monic[todo], z[todo])
+        if iterations:
+            zt = zt - step
+            rad = rad + np.abs(step)             # the step moved z inside its disk
+        small = np.all(rad <= ROOT_RADIUS * np.abs(zt).max(axis=-1, keepdims=True), axis=-1)
+        z[todo], radius[todo] = zt, rad
+        todo = np.arange(len(z))[todo][~small]   # only the points that need another step
+        if len(todo) == 0:
+            break
+    worst = radius.max(axis=-1)
+    ok = np.all(radius <= ROOT_RADIUS * np.abs(z).max(axis=-1, keepdims=True), axis=-1) & np.isfinite(worst)
+    ok &= _disjoint(z, worst)
+    return z.reshape(shape + (n,)), ok.reshape(shape)
+
+
+def _disjoint(z, radius):
+    """Whether the disks of radius ``radius`` (P,) around each point's n iterates (P, n) are
+    pairwise disjoint.  Sorted by real part, only pairs less than 2 radius apart in real part can
+    meet, and if no pair k places apart in the order is, no pair further apart is either: the
+    loop ends after a couple of offsets, instead of measuring all n (n - 1) / 2 pairs."""
+    order = np.argsort(z.real, axis=-1)
+    re, im = np.take_along_axis(z.real, order, -1), np.take_along_axis(z.imag, order, -1)
+    reach = 2 * radius[:, None]
+    ok = np.ones(len(z), dtype=bool)
+    for k in range(1, z.shape[-1]):
+        dre = re[:, k:] - re[:, :-k]
+        near = dre <= reach
+        if not near.any():
+            break
+        dim = im[:, k:] - im[:, :-k]
+        ok &= ~(near & (dre * dre + dim * dim <= reach * reach)).any(axis=-1)
+    return ok
+
+
+def _newton_step(monic, z):
+    """``(z, p(z)/p'(z), n (|p(z)| + rounding bound of p(z)) / |p'(z)|)`` for points (P, n).
+
+    The bound is Horner's running error bound (Higham, *Accuracy and Stability of Numerical
+    Algorithms*, 2002, section 5.1), ``u (2 mu - |p|)`` with ``mu = |z| mu + |y|`` over the
+    partial values y, times 2 sqrt 2 for complex arithmetic: about n times sharper than the a
+    priori ``gamma_2n sum |c_k| |z|^k``, which would give up tracking on 10-unit trains."""
+    n = z.shape[-1]
+    c = monic[:, None, :]                        # broadcast over the n roots of a point
+    p, dp = np.ones_like(z), np.zeros_like(z)
+    az = np.abs(z)
+    mu = np.full(z.shape, 0.5)
+    for a in range(1, n + 1):
+        dp = dp * z + p
+        p = p * z + c[..., a]
+        mu = mu * az + np.abs(p)
+    rounding = 2 * np.sqrt(2) * np.finfo(float).eps * (2 * mu - np.abs(p))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return z, p / dp, n * (np.abs(p) + rounding) / np.abs(dp)
+
+
+def _disjoint(z, radius):
+    """Whether the disks of radius ``radius`` (P,) around each point's n iterates (P, n) are
+    pairwise disjoint.  Sorted by real part, only pairs less than 2 radius apart in real part can
+    meet, and if no pair k places apart in the order is, no pair further apart is either: the
+    loop ends after a couple of offsets, instead of measuring all n (n - 1) / 2 pairs."""
+    order = np.argsort(z.real, axis=-1)
+    re, im = np.take_along_axis(z.real, order, -1), np.take_along_axis(z.imag, order, -1)
+    reach = 2 * radius[:, None]
+    ok = np.ones(len(z), dtype=bool)
+    for k in range(1, z.shape[-1]):
+        dre = re[:, k:] - re[:, :-k]
+        near = dre <= reach
+        if not near.any():
+            break
+        dim = im[:, k:] - im[:, :-k]
+        ok &= ~(near & (dre * dre + dim * dim <= reach * reach)).any(axis=-1)
+    return ok
+
+
+def _newton_step(monic, z):
+    """``(z, p(z)/p'(z), n (|p(z)| + Horner's rounding bound) / |p'(z)|)`` for points (P, n)."""
+    n = z.shape[-1]
+    c = monic[:, None, :]                        # broadcast over the n roots of a point
+    ac = np.abs(c)
+    gamma = 2 * n * np.finfo(float).eps / (1 - 2 * n * np.finfo(float).eps)
+    p, dp, bound = np.ones_like(z), np.zeros_like(z), np.ones(z.shape)
+    az = np.abs(z)
+    for a in range(1, n + 1):
+        dp = dp * z + p
+        p = p * z + c[..., a]
+        bound = bound * az + ac[..., a]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return z, p / dp, n * (np.abs(p) + gamma * bound) / np.abs(dp)
+
+
+def _matched(exact_roots, guess):
+    """Each point's exact roots in the order of its tracked guess (an optimal assignment)."""
+    out = np.empty_like(exact_roots)
+    for i, (e, g) in enumerate(zip(exact_roots, guess)):
+        out[i] = match_poles(g, e)
+    return out
 
 
 def _poly(A: np.ndarray) -> np.ndarray:
