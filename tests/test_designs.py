@@ -179,3 +179,23 @@ def test_slicot_lyapunov_matches_scipy():
     X = lyapunov(A, Q)
     assert np.allclose(A.T @ X + X @ A + Q, 0, atol=1e-10)
     assert np.allclose(X, solve_continuous_lyapunov(A.T, -Q), rtol=1e-10)
+
+
+def test_the_riccati_certificate_proves_stability_without_eigenvalues_and_still_catches_an_unstable_gain():
+    """Lyapunov: P(K) > 0 and Q + K'RK > |E| I prove A - BK Hurwitz (no eigenvalues needed); a
+    singular Q cannot give that proof and falls back to the eigenvalues; a destabilising gain
+    fails.  Reference: python-control's lqr gain and numpy's eigenvalues."""
+    import control
+
+    p = Plant.paper()
+    Q, R = np.diag(Q_PAPER), np.array([[R_PAPER]])
+    K, _, _ = control.lqr(p.A, p.B, Q, R)
+    good = riccati_certificate(p.A, p.B, Q, R, K)
+    assert good.passed and "lyapunov_residual" in good.checks and "spectral_abscissa" not in good.checks
+    Qs = np.diag([1.0, 0.0, 1.0, 0.0])                     # singular: the proof needs Q + K'RK > 0
+    Ks, _, _ = control.lqr(p.A, p.B, Qs, R)
+    singular = riccati_certificate(p.A, p.B, Qs, R, Ks)
+    assert singular.passed
+    assert singular.checks["spectral_abscissa"] == pytest.approx(np.linalg.eigvals(p.A - p.B @ Ks).real.max(), rel=1e-9)
+    unstable = riccati_certificate(p.A, p.B, Q, R, -K)
+    assert not unstable.passed and unstable.checks["spectral_abscissa"] > 0

@@ -17,24 +17,57 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
 
     P is recomputed from K alone (closed-loop Lyapunov equation), then
     ``K - R^-1 B'P`` (stationarity) and the ARE residual are measured,
-    relative to ``|K|`` and ``|Q| + |P B R^-1 B' P|``.
+    relative to ``|K|`` and ``|Q| + |P B R^-1 B' P|``.  ``A - BK`` is stable by
+    Lyapunov's theorem when P > 0 and ``Q + K'RK - |E|_F I > 0`` (both by Cholesky; E the
+    residual of the Lyapunov equation): two O(n^3 / 3) factorisations instead of the
+    closed-loop eigenvalues (25 ms at 200 states), which are computed only when that
+    proof fails (a singular Q, an unstable loop).
     """
     Acl = A - B @ K
-    table = matrix_modal_table(Acl)
-    sa = table.spectral_abscissa
-    if not sa < 0 or table.rigid_body_modes:
-        return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,
-                           "closed loop not asymptotically stable: K is not the stabilising LQR gain")
-    P = lyapunov(Acl, Q + K.T @ R @ K)
+    W = Q + K.T @ R @ K
+    try:
+        P = lyapunov(Acl, W)
+        proof = _lyapunov_stability(Acl, P, W) if np.all(np.isfinite(P)) else None
+    except (np.linalg.LinAlgError, ValueError, ArithmeticError):
+        P, proof = None, None
+    if proof is None:
+        table = matrix_modal_table(Acl)
+        sa = table.spectral_abscissa
+        if not sa < 0 or table.rigid_body_modes or P is None:
+            return Certificate("riccati", False, {"spectral_abscissa": sa}, RICCATI_TOL,
+                               "closed loop not asymptotically stable: K is not the stabilising LQR gain")
+        checks, how = {"spectral_abscissa": sa}, "A - BK stable by its eigenvalues"
+    else:
+        checks, how = {"lyapunov_residual": proof}, "A - BK stable by Lyapunov (P > 0, Q + K'RK - |E|_F I > 0)"
     gain_residual = np.linalg.norm(K - np.linalg.solve(R, B.T @ P)) / max(np.linalg.norm(K), 1e-300)
     quad = P @ B @ np.linalg.solve(R, B.T @ P)
     are = A.T @ P + P @ A - quad + Q
     are_residual = np.linalg.norm(are) / max(np.linalg.norm(Q) + np.linalg.norm(quad), 1e-300)
     passed = gain_residual <= RICCATI_TOL and are_residual <= RICCATI_TOL
-    return Certificate("riccati", bool(passed), {"riccati_residual": float(are_residual),
-                                                 "gain_residual": float(gain_residual), "spectral_abscissa": sa},
-                       RICCATI_TOL, "P from the closed-loop Lyapunov equation of K; residuals of the ARE and of "
+    return Certificate("riccati", bool(passed), dict(checks, riccati_residual=float(are_residual),
+                                                     gain_residual=float(gain_residual)), RICCATI_TOL,
+                       f"P from the closed-loop Lyapunov equation of K, {how}; residuals of the ARE and of "
                        f"K = R^-1 B'P, relative, each <= {RICCATI_TOL:g}")
+
+
+def _lyapunov_stability(Acl, P, W) -> float | None:
+    """``|E|_F`` when P > 0 and ``W - |E|_F I > 0``, E = ``Acl'P + P Acl + W``: then
+    ``Acl'P + P Acl = -W + E < 0`` and Acl is Hurwitz.  None when either Cholesky fails (with
+    a margin of a few eps: a factorisation that only just succeeds proves nothing)."""
+    E = Acl.T @ P + P @ Acl + W
+    slack = 16 * len(W) * np.finfo(float).eps
+    shift = float(np.linalg.norm(E)) + slack * float(np.linalg.norm(W))
+    try:
+        np.linalg.cholesky(P - slack * float(np.linalg.norm(P)) * np.eye(len(P)))
+        np.linalg.cholesky(W - shift * np.eye(len(W)))
+    except np.linalg.LinAlgError:
+        return None
+    return shift
+
+
+def is_stabilising(check: Certificate) -> bool:
+    """Whether a Riccati certificate found ``A - BK`` Hurwitz (by Lyapunov or by eigenvalues)."""
+    return "lyapunov_residual" in check.checks or check.checks.get("spectral_abscissa", 1.0) < 0
 
 
 def kleinman_polish(A, B, Q, R, K, check: Certificate) -> tuple[np.ndarray, Certificate, int]:
@@ -46,7 +79,7 @@ def kleinman_polish(A, B, Q, R, K, check: Certificate) -> tuple[np.ndarray, Cert
     freight train with Q = I, R = 1: Schur's gain residual 1.7e-4); one step from it reaches 4e-9.
     """
     steps = 0
-    while not check.passed and steps < POLISH_STEPS and check.checks.get("spectral_abscissa", 1.0) < 0:
+    while not check.passed and steps < POLISH_STEPS and is_stabilising(check):
         Acl = A - B @ K
         K_new = np.linalg.solve(R, B.T @ lyapunov(Acl, Q + K.T @ R @ K))
         new = riccati_certificate(A, B, Q, R, K_new)
