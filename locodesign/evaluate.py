@@ -306,12 +306,13 @@ def _linear_responses(design, plant, x0, t_final, band, dt, modal):
     pad = np.zeros((1, N - plant.n_states))
     C_v1 = np.hstack([plant.C, pad])[0] * scale
     deflections = np.hstack([plant.deflection_matrix, np.zeros((len(plant.deflection_matrix), N - plant.n_states))])
-    metrics = {name: float(v[0]) for name, v in impulse_metrics(
-        Ab[None], x_b, C_v1, deflections * scale, R_b, t_final, band, rigid_tolerance(A), sa, w_max).items()}
     Xm = None
-    if np.isfinite(metrics["metric_step_s"]):
+    if sa[0] < 0:   # sampled once, for the metrics and for the control energy and coupler extremes
         T, hm, n_m = metric_grid(float(sa[0]), float(w_max[0]), t_final, N)
         Xm = sample(Ab[None], x_b, hm, n_m)[:, 0]
+    metrics = {name: float(v[0]) for name, v in impulse_metrics(
+        Ab[None], x_b, C_v1, deflections * scale, R_b, t_final, band, rigid_tolerance(A), sa, w_max,
+        X=None if Xm is None else Xm[:, None]).items()}
     if R is None:
         metrics.update(peak_force=0.0, control_energy=0.0)
     elif Xm is not None:

@@ -291,7 +291,8 @@ def settling_times(A: np.ndarray, t: np.ndarray, X: np.ndarray, c: np.ndarray, f
 
 def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_rows: np.ndarray,
                     force_rows: np.ndarray | None, t_final: float, band: float, tol: float,
-                    spectral_abscissa: np.ndarray, w_max: np.ndarray) -> dict[str, np.ndarray]:
+                    spectral_abscissa: np.ndarray, w_max: np.ndarray, X: np.ndarray | None = None
+                    ) -> dict[str, np.ndarray]:
     """Settling times of v1 and of the first coupler's deflection, peak deflection (every coupler)
     and peak force (every row of K) of ``x' = A x`` from ``x0``, for a stack of closed loops.
 
@@ -310,6 +311,9 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
         Responses' length (s), settling band (fraction of the peak), rigid-body tolerance.
     spectral_abscissa, w_max : ndarray, (g,)
         Of the moving modes of each plant (1/s, rad/s): the metric grid takes the group's worst.
+    X : ndarray, optional
+        The stable plants' responses already sampled on :func:`metric_grid` (``sample``'s
+        output), when the caller needs them too: they are not sampled twice.
 
     Returns
     -------
@@ -329,7 +333,7 @@ def impulse_metrics(A: np.ndarray, x0: np.ndarray, C_v1: np.ndarray, deflection_
         return out
     T, h, n_samples = metric_grid(float(spectral_abscissa[idx].max()), float(w_max[idx].max()), t_final, n)
     As = A[idx]
-    X = sample(As, x0, h, n_samples)
+    X = sample(As, x0, h, n_samples) if X is None else X
     t = np.arange(n_samples) * h
     coarse = h * w_max[idx] > RESOLVED
     labels = [("v1", C_v1)] + ([("deflection", deflection_rows[0])] if len(deflection_rows) else [])
