@@ -151,6 +151,34 @@ def _modal_from_roots(roots, tol, region: Region | None):
     return (np.where(none, np.nan, sa), np.where(none, np.nan, zeta), inside.astype(float))
 
 
+METRIC_RTOL = 1e-9      # tracked roots are accepted when no modal metric can move by more within their disks
+
+
+def metrics_settled(roots, radius, tol, region: Region | None) -> np.ndarray:
+    """Per point (..., n roots), whether every root set within ``radius`` of ``roots`` has the
+    same modal metrics as ``roots`` to ``METRIC_RTOL`` (relative; the rigid-mode tolerance, and
+    its damping equivalent, as the floor): the same rigid/moving split, spectral abscissa and
+    minimum damping, and the same in-region flag (the region's margin is a signed distance, so it
+    moves by at most the radius)."""
+    az = np.abs(roots)
+    moving = az >= tol
+    ok = np.all(np.abs(az - tol) > radius, axis=-1)
+    re = roots.real
+    top = lambda v: np.where(moving, v, -np.inf).max(axis=-1)
+    sa = top(re)
+    ok &= top(re + radius) - top(re - radius) <= METRIC_RTOL * np.maximum(np.abs(sa), tol)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        zeta = -re / az
+        dzeta = np.where(radius < az, radius / (az - radius), np.inf)
+    low = lambda v: np.where(moving, v, np.inf).min(axis=-1)
+    z_min = low(zeta)
+    floor = tol / np.maximum(az.max(axis=-1), tol)
+    ok &= ~(low(zeta + dzeta) - low(zeta - dzeta) > METRIC_RTOL * np.maximum(np.abs(z_min), floor))
+    margin = (region or Region(alpha=0.0)).margin(roots)
+    ok &= (top(margin + radius) <= REGION_TOL) | (top(margin - radius) > REGION_TOL)
+    return ok
+
+
 def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
     """Spectral abscissa, minimum damping and in-region flag on the tensor grid (n_mu, n_k).
 
@@ -181,7 +209,8 @@ def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
             roots = quartic_roots(coeffs)
         else:
             block = mus[start:stop]
-            roots, _ = tracked_roots(coeffs, ks, lambda i, j: np.linalg.eigvals(plant.A_at(block[i], ks[j]) - BK))
+            roots, _ = tracked_roots(coeffs, ks, lambda i, j: np.linalg.eigvals(plant.A_at(block[i], ks[j]) - BK),
+                                     lambda z, radius: metrics_settled(z, radius, tol, region))
         for arr, values in zip(out, _modal_from_roots(roots, tol, region)):
             arr[start:stop] = values
 

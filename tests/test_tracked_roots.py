@@ -119,3 +119,34 @@ def test_a_family_newton_cannot_follow_gives_up_and_is_still_exact():
     roots, fallback = tracked_roots(polys, t, exact)
     assert fallback == 96
     assert_same_spectra(roots, exact(np.zeros(96, int), np.arange(96)), 1e-13)
+
+
+def test_a_stiff_train_whose_polynomials_lose_its_slow_root_is_not_tracked():
+    """Found by an independent check: stiff couplers (10-100 MN/m) on 2-t to 670-t units put the
+    interpolated coefficients 3e-5 off at the soft end of the box, so the slowest root (it is the
+    spectral abscissa, -0.00338 1/s; mpmath at 50 digits agrees with eigvals to 1e-13) would be 2e-5
+    off.  The seeds show that its disk is too wide for the metrics, and eigvals answer."""
+    p = ld.Plant((97508.7, 2130.9, 68853.1, 671604.7, 5199.4, 52359.3), (1e7,), 0.002, 9.8, (0.037,), (1, 2, 4, 5))
+    K = ld.run_design(p, LqrSpec(name="l", method="lqr", R=2.68e-4)).K
+    mus, ks = np.linspace(0.0025, 0.0091, 7), np.geomspace(7.96e6, 1e8, 101)
+    M, Kk = np.meshgrid(mus, ks, indexing="ij")
+    ref = modal_metrics_points(p, K, M.ravel(), Kk.ravel(), grid_shape=M.shape)
+    grid = modal_metrics_grid(p, K, mus, ks)
+    for metric in ("spectral_abscissa", "min_damping"):
+        np.testing.assert_allclose(grid[metric], ref[metric], rtol=1e-9)
+
+
+def test_a_mode_crossing_the_rigid_tolerance_is_classified_as_eigvals_classify_it():
+    """Open loop (K = 0) of a 3-unit train with mu g swept across the rigid-mode tolerance: the
+    friction mode -mu g is 'moving' above it and rigid below; tracked and eigvals agree everywhere."""
+    from locodesign.analysis.modal import rigid_tolerance
+
+    p = ld.Plant((120e3, 25e3, 120e3), (5e6,), 0.002, 9.8, (5e4,), (0, 1))
+    K = np.zeros((2, 6))
+    tol = rigid_tolerance(p.A)
+    mus, ks = np.linspace(0.5, 2.0, 31) * tol / 9.8, np.linspace(4e6, 6e6, 101)
+    M, Kk = np.meshgrid(mus, ks, indexing="ij")
+    ref = modal_metrics_points(p, K, M.ravel(), Kk.ravel(), grid_shape=M.shape)
+    grid = modal_metrics_grid(p, K, mus, ks)
+    for metric in ("spectral_abscissa", "min_damping"):
+        np.testing.assert_allclose(grid[metric], ref[metric], rtol=1e-9)

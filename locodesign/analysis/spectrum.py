@@ -152,14 +152,13 @@ class CharPolyGrid:
 
 
 SEED_EVERY = 32          # exact eigenvalues at every 32nd point of a line; Newton along the line between
-ROOT_RADIUS = 1e-7       # accepted inclusion radius of every root, relative to the largest root (a
-                         # bound: the roots of a 10-unit train's grid agree with eigvals to 4e-14)
+ROOT_RADIUS = 1e-9       # accepted inclusion radius of a root, relative to the point's largest root
 MAX_NEWTON = 6           # Newton steps per point at most (mostly 1: the extrapolation is that close)
 EXTRAPOLATION_ORDER = 4  # cubic along the line: 4e-11 of the largest root on a 10-unit train's grid
 GIVE_UP = 0.25           # a step that needs the fallback at more points than this ends the tracking
 
 
-def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact) -> tuple[np.ndarray, int]:
+def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact, settled=None) -> tuple[np.ndarray, int]:
     """All roots of monic polynomials given on lines of points, tracked along each line.
 
     ``coeffs`` (P, L, n) are the coefficients (without the leading 1) at L points of each of P
@@ -168,21 +167,26 @@ def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact) -> tuple[np.ndar
     point takes ``exact``; from there Newton's method runs on all n roots at once, from their
     Lagrange extrapolation along the line.  Every root it returns is verified: the disk of
     radius ``n |p(z)/p'(z)|`` around an iterate z holds a root of p (Horner's rounding bound
-    added to |p|), and when the n disks of a point are disjoint and each is within
-    ``ROOT_RADIUS`` of the point's largest root, every root is inside its own disk.  Points that
-    fail (a double root, a pair leaving the real axis) take ``exact`` -- matched to the tracked
-    order, so that tracking goes on.  The seeds also check the polynomials themselves: their
-    exact eigenvalues must pass the same test, or every point takes ``exact``.
+    added to |p|), and when the n disks of a point are disjoint, every root is inside its own
+    disk.  ``settled(z, radius)`` (P,) says whether the radii are small enough: by default each
+    within ``ROOT_RADIUS`` of the point's largest root; the sweep asks instead that no modal
+    metric can move within the disks (:func:`locodesign.sweep.metrics_settled`), since the fast
+    roots of a stiff train are the least accurate and decide nothing.  Points that fail (a
+    double root, a pair leaving the real axis) take ``exact`` -- matched to the tracked order,
+    so that tracking goes on.  The seeds also check the polynomials themselves: their exact
+    eigenvalues must pass the same test, or every point takes ``exact``.
 
     Returns ``(roots (P, L, n), points that took exact)``.
     """
     P, L, n = coeffs.shape
+    if settled is None:
+        settled = _within_spectral_radius
     roots = np.empty((P, L, n), dtype=complex)
     monic = np.concatenate([np.ones((P, L, 1)), coeffs], axis=-1)
     seeds = np.arange(0, L, SEED_EVERY)
     rows = np.repeat(np.arange(P), len(seeds))
     roots[:, seeds] = exact(rows, np.tile(seeds, P)).reshape(P, len(seeds), n)
-    if not _newton_verified(monic[:, seeds], roots[:, seeds], iterations=0)[1].all():
+    if not _newton_verified(monic[:, seeds], roots[:, seeds], 0, settled)[1].all():
         # the interpolated polynomials do not fit the matrices: no tracking, eigvals everywhere
         rest = np.setdiff1d(np.arange(L), seeds)
         roots[:, rest] = exact(np.repeat(np.arange(P), len(rest)), np.tile(rest, P)).reshape(P, len(rest), n)
@@ -194,7 +198,7 @@ def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact) -> tuple[np.ndar
         if len(cols) == 0:
             break
         guess = _extrapolate(roots, along, cols, min(step, EXTRAPOLATION_ORDER))
-        z, ok = _newton_verified(monic[:, cols], guess, iterations=MAX_NEWTON)
+        z, ok = _newton_verified(monic[:, cols], guess, MAX_NEWTON, settled)
         if not ok.all():
             i, j = np.nonzero(~ok)
             if len(i) > GIVE_UP * ok.size:   # not a polynomial family Newton can follow: stop tracking
@@ -221,7 +225,11 @@ def _extrapolate(roots, along, cols, order):
     return guess
 
 
-def _newton_verified(monic, z, iterations: int):
+def _within_spectral_radius(z, radius):
+    return np.all(radius <= ROOT_RADIUS * np.abs(z).max(axis=-1, keepdims=True), axis=-1)
+
+
+def _newton_verified(monic, z, iterations: int, settled):
     """``(z, ok)``: z after Newton steps -- at each point until its inclusion radii are small
     enough, at most ``iterations`` (0: z as given, only checked) -- and whether every point's
     roots are inside disjoint inclusion disks (see :func:`tracked_roots`)."""
@@ -229,18 +237,21 @@ def _newton_verified(monic, z, iterations: int):
     monic, z = monic.reshape(-1, n + 1), z.reshape(-1, n).copy()
     radius = np.empty(z.shape)
     todo = slice(None)
+    if iterations:   # the first step from the extrapolation: its radius would not settle anything
+        z = z - _newton_step(monic, z, bound=False)[1]
+        iterations -= 1
     for _ in range(max(iterations, 1)):
         zt, step, rad = _newton_step(monic[todo], z[todo])
         if iterations:
             zt = zt - step
             rad = rad + np.abs(step)             # the step moved z inside its disk
-        small = np.all(rad <= ROOT_RADIUS * np.abs(zt).max(axis=-1, keepdims=True), axis=-1)
+        small = settled(zt, rad)
         z[todo], radius[todo] = zt, rad
         todo = np.arange(len(z))[todo][~small]   # only the points that need another step
         if len(todo) == 0:
             break
     worst = radius.max(axis=-1)
-    ok = np.all(radius <= ROOT_RADIUS * np.abs(z).max(axis=-1, keepdims=True), axis=-1) & np.isfinite(worst)
+    ok = np.isfinite(worst) & settled(z, radius)
     ok &= _disjoint(z, worst)
     return z.reshape(shape + (n,)), ok.reshape(shape)
 
@@ -264,8 +275,9 @@ def _disjoint(z, radius):
     return ok
 
 
-def _newton_step(monic, z):
-    """``(z, p(z)/p'(z), n (|p(z)| + rounding bound of p(z)) / |p'(z)|)`` for points (P, n).
+def _newton_step(monic, z, bound: bool = True):
+    """``(z, p(z)/p'(z), n (|p(z)| + rounding bound of p(z)) / |p'(z)|)`` for points (P, n)
+    (the radius None without ``bound``).
 
     The bound is Horner's running error bound (Higham, *Accuracy and Stability of Numerical
     Algorithms*, 2002, section 5.1), ``u (2 mu - |p|)`` with ``mu = |z| mu + |y|`` over the
@@ -274,6 +286,12 @@ def _newton_step(monic, z):
     n = z.shape[-1]
     c = monic[:, None, :]                        # broadcast over the n roots of a point
     p, dp = np.ones_like(z), np.zeros_like(z)
+    if not bound:
+        for a in range(1, n + 1):
+            dp = dp * z + p
+            p = p * z + c[..., a]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return z, p / dp, None
     az = np.abs(z)
     mu = np.full(z.shape, 0.5)
     for a in range(1, n + 1):
@@ -302,22 +320,6 @@ def _disjoint(z, radius):
         dim = im[:, k:] - im[:, :-k]
         ok &= ~(near & (dre * dre + dim * dim <= reach * reach)).any(axis=-1)
     return ok
-
-
-def _newton_step(monic, z):
-    """``(z, p(z)/p'(z), n (|p(z)| + Horner's rounding bound) / |p'(z)|)`` for points (P, n)."""
-    n = z.shape[-1]
-    c = monic[:, None, :]                        # broadcast over the n roots of a point
-    ac = np.abs(c)
-    gamma = 2 * n * np.finfo(float).eps / (1 - 2 * n * np.finfo(float).eps)
-    p, dp, bound = np.ones_like(z), np.zeros_like(z), np.ones(z.shape)
-    az = np.abs(z)
-    for a in range(1, n + 1):
-        dp = dp * z + p
-        p = p * z + c[..., a]
-        bound = bound * az + ac[..., a]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return z, p / dp, n * (np.abs(p) + gamma * bound) / np.abs(dp)
 
 
 def _matched(exact_roots, guess):
