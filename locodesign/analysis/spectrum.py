@@ -184,14 +184,15 @@ def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact, settled=None) ->
     roots = np.empty((P, L, n), dtype=complex)
     monic = np.concatenate([np.ones((P, L, 1)), coeffs], axis=-1)
     seeds = np.arange(0, L, SEED_EVERY)
-    rows = np.repeat(np.arange(P), len(seeds))
-    roots[:, seeds] = exact(rows, np.tile(seeds, P)).reshape(P, len(seeds), n)
-    if not _newton_verified(monic[:, seeds], roots[:, seeds], 0, settled)[1].all():
+    checked = np.union1d(seeds, [L - 1])         # the seeds and the line's far end test the polynomials
+    roots[:, checked] = exact(np.repeat(np.arange(P), len(checked)), np.tile(checked, P)).reshape(P, -1, n)
+    if not _newton_verified(monic[:, checked], roots[:, checked], 0, settled)[1].all():
         # the interpolated polynomials do not fit the matrices: no tracking, eigvals everywhere
-        rest = np.setdiff1d(np.arange(L), seeds)
+        rest = np.setdiff1d(np.arange(L), checked)
         roots[:, rest] = exact(np.repeat(np.arange(P), len(rest)), np.tile(rest, P)).reshape(P, len(rest), n)
         return roots, P * L
-    fallback = P * len(seeds)
+    end = roots[:, L - 1].copy()
+    fallback = P * len(checked)
     for step in range(1, SEED_EVERY):
         cols = seeds + step
         cols = cols[cols < L]
@@ -209,6 +210,7 @@ def tracked_roots(coeffs: np.ndarray, along: np.ndarray, exact, settled=None) ->
             z[i, j] = _matched(exact(i, cols[j]), guess[i, j])
             fallback += len(i)
         roots[:, cols] = z
+    roots[:, L - 1] = end                        # exact there already
     return roots, fallback
 
 
