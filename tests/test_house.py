@@ -109,6 +109,20 @@ def test_the_import_graph_has_no_cycle():
     assert not cycles, cycles
 
 
+def test_no_module_defines_a_top_level_name_twice():
+    """A second ``def`` of the same name silently replaces the first (it happened: a root finder's
+    sharper error bound was shadowed by the old one left below it)."""
+    twice = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        seen = set()
+        for node in ast.parse(path.read_text()).body:
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                if node.name in seen:
+                    twice.append(f"{module_name(path)}.{node.name}")
+                seen.add(node.name)
+    assert not twice
+
+
 def test_design_modules_never_print_plot_read_files_or_import_pydantic():
     for path in list((PACKAGE / "designs").rglob("*.py")) + list((PACKAGE / "mpc").rglob("*.py")):
         tree = ast.parse(path.read_text())

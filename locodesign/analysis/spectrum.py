@@ -305,25 +305,6 @@ def _newton_step(monic, z, bound: bool = True):
         return z, p / dp, n * (np.abs(p) + rounding) / np.abs(dp)
 
 
-def _disjoint(z, radius):
-    """Whether the disks of radius ``radius`` (P,) around each point's n iterates (P, n) are
-    pairwise disjoint.  Sorted by real part, only pairs less than 2 radius apart in real part can
-    meet, and if no pair k places apart in the order is, no pair further apart is either: the
-    loop ends after a couple of offsets, instead of measuring all n (n - 1) / 2 pairs."""
-    order = np.argsort(z.real, axis=-1)
-    re, im = np.take_along_axis(z.real, order, -1), np.take_along_axis(z.imag, order, -1)
-    reach = 2 * radius[:, None]
-    ok = np.ones(len(z), dtype=bool)
-    for k in range(1, z.shape[-1]):
-        dre = re[:, k:] - re[:, :-k]
-        near = dre <= reach
-        if not near.any():
-            break
-        dim = im[:, k:] - im[:, :-k]
-        ok &= ~(near & (dre * dre + dim * dim <= reach * reach)).any(axis=-1)
-    return ok
-
-
 def _matched(exact_roots, guess):
     """Each point's exact roots in the order of its tracked guess (an optimal assignment)."""
     out = np.empty_like(exact_roots)
