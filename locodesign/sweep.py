@@ -40,6 +40,7 @@ RESPONSE_BATCH_VALUES = 41_000_000      # samples x points x states of one batch
 SCHEDULER_TIMEOUT_S = 5                 # to connect to --scheduler; then it is refused
 TRACKED_STATES = 24                     # larger: eigvals (a 12-unit train's polynomial roots are too ill-conditioned)
 TRACK_CHUNK_ROOTS = 8192                # tracked roots per step of one chunk (128 kB of iterates)
+TRACK_MIN_POINTS = 10_000               # smaller grids: eigvals (the polynomials' set-up would not pay)
 TRACK_MIN_LINE = 8                      # shorter grid lines: eigvals at every point
 ZOH_CHUNK = 20_000                      # points per stacked expm of the sampled-data modal sweep (~10 MB)
 
@@ -190,7 +191,7 @@ def modal_metrics_grid(plant, K, mus, ks, region=None, threads: int = 2):
 
     mus, ks = np.asarray(mus, dtype=float), np.asarray(ks, dtype=float)
     n = plant.n_states
-    if n > TRACKED_STATES or (n != 4 and len(ks) < TRACK_MIN_LINE):
+    if n > TRACKED_STATES or (n != 4 and (len(ks) < TRACK_MIN_LINE or len(mus) * len(ks) < TRACK_MIN_POINTS)):
         M, Kk = np.meshgrid(mus, ks, indexing="ij")
         return modal_metrics_points(plant, K, M.ravel(), Kk.ravel(), region, grid_shape=(len(mus), len(ks)))
     tol = rigid_tolerance(plant.A)

@@ -47,7 +47,13 @@ def test_tracked_roots_are_numpys_eigenvalues_on_a_train_grid(n_units):
     assert fallback < 0.2 * roots[..., 0].size          # tracked, not eigvals everywhere
 
 
-def test_the_sweep_metrics_by_tracking_equal_the_eigvals_path():
+@pytest.fixture
+def track_small_grids(monkeypatch):
+    """The sweep tracks roots from 10^4 points up; these grids are smaller, and must be tracked."""
+    monkeypatch.setattr("locodesign.sweep.TRACK_MIN_POINTS", 0)
+
+
+def test_the_sweep_metrics_by_tracking_equal_the_eigvals_path(track_small_grids):
     plant = heavy_train(10)
     d = ld.run_design(plant, LqrSpec(name="l", method="lqr", R=1e-6))
     region = Region(alpha=0.05, min_damping=0.02)
@@ -121,7 +127,7 @@ def test_a_family_newton_cannot_follow_gives_up_and_is_still_exact():
     assert_same_spectra(roots, exact(np.zeros(96, int), np.arange(96)), 1e-13)
 
 
-def test_a_stiff_train_whose_polynomials_lose_its_slow_root_is_not_tracked():
+def test_a_stiff_train_whose_polynomials_lose_its_slow_root_is_not_tracked(track_small_grids):
     """Found by an independent check: stiff couplers (10-100 MN/m) on 2-t to 670-t units put the
     interpolated coefficients 3e-5 off at the soft end of the box, so the slowest root (it is the
     spectral abscissa, -0.00338 1/s; mpmath at 50 digits agrees with eigvals to 1e-13) would be 2e-5
@@ -136,7 +142,7 @@ def test_a_stiff_train_whose_polynomials_lose_its_slow_root_is_not_tracked():
         np.testing.assert_allclose(grid[metric], ref[metric], rtol=1e-9)
 
 
-def test_a_mode_crossing_the_rigid_tolerance_is_classified_as_eigvals_classify_it():
+def test_a_mode_crossing_the_rigid_tolerance_is_classified_as_eigvals_classify_it(track_small_grids):
     """Open loop (K = 0) of a 3-unit train with mu g swept across the rigid-mode tolerance: the
     friction mode -mu g is 'moving' above it and rigid below; tracked and eigvals agree everywhere."""
     from locodesign.analysis.modal import rigid_tolerance
