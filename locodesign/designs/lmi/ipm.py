@@ -34,7 +34,7 @@ import numpy as np
 from scipy import linalg, sparse
 
 STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
-REFINE = 2           # refinement steps of each Newton direction
+REFINE = 10          # most minimal-residual (GCR) steps that refine each Newton direction
 MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
 STALL = 2            # iterations without progress (worst of gap and residuals down by PROGRESS) ...
 PROGRESS = 0.5       # ... before a run within ALMOST * tol stops
@@ -170,6 +170,57 @@ def _dual_step(L, Z, dS, corr, sigma_mu):
     return _right_solve(L, X) - Z
 
 
+def _step_of(blocks, Z, chol, v):
+    """What a step v in x does: ``F(v)`` and ``-(Z F(v) S^-1)`` (Hermitian parts) per block, and
+    ``M v = sum_j A_j'(Z F(v) S^-1)`` (the Schur complement applied exactly, not its rounded factor)."""
+    dS, dZ, Mv = [], [], np.zeros(len(v))
+    for b, Zi, L in zip(blocks, Z, chol):
+        Fv = (b.J @ v).reshape(b.d, b.d)
+        G = _herm(_right_solve(L, Zi @ Fv))
+        dS.append(_herm(Fv))
+        dZ.append(-G)
+        Mv += b.adjoint(G)
+    return dS, dZ, Mv
+
+
+def _refine(blocks, Z, chol, precondition, r, steps, target):
+    """The correction ``(y, dS(y), dZ(y))`` of a direction whose dual equation misses by ``-r``
+    (``r = A'(dZ) - rd``): GCR (Eisenstat, Elman & Schultz 1983) on ``M y = r`` with the exact
+    operator of :func:`_step_of`, preconditioned by the Cholesky factor of the rounded M.
+
+    The correction is accumulated step by step, never recovered from the corrected dx: that
+    recovery repeats the rounding of ``Z dS S^-1`` (~eps ||Z|| ||dS|| ||S^-1||, ||S^-1|| ~ 1e12 at
+    the end) at the size of the whole step.  And GCR, not plain refinement with the factor: near
+    the end M has cond 1e17 and more, its rounded factor is wrong by tens of percent in the flat
+    directions, and x -= M^-1 error contracts by 0.5-0.98 a step where GCR, which minimises the
+    residual over every direction tried so far, gains a factor 10-1000 in as many steps."""
+    m = len(r)
+    y, dS, dZ = np.zeros(m), None, None
+    basis = []                                   # (q, z, dS(z), dZ(z)) with the q orthonormal
+    for _ in range(steps):
+        if np.linalg.norm(r) <= target:
+            break
+        z = precondition(r)
+        dSz, dZz, q = _step_of(blocks, Z, chol, z)
+        for qj, zj, dSj, dZj in basis:           # modified Gram-Schmidt on M z
+            beta = q @ qj
+            q, z = q - beta * qj, z - beta * zj
+            dSz = [a - beta * b for a, b in zip(dSz, dSj)]
+            dZz = [a - beta * b for a, b in zip(dZz, dZj)]
+        norm = np.linalg.norm(q)
+        if not norm > 0:
+            break
+        q, z = q / norm, z / norm
+        dSz, dZz = [a / norm for a in dSz], [a / norm for a in dZz]
+        alpha = q @ r
+        y = y + alpha * z
+        dS = [alpha * a for a in dSz] if dS is None else [a + alpha * b for a, b in zip(dS, dSz)]
+        dZ = [alpha * a for a in dZz] if dZ is None else [a + alpha * b for a, b in zip(dZ, dZz)]
+        r = r - alpha * q
+        basis.append((q, z, dSz, dZz))
+    return y, dS, dZ
+
+
 def _right_solve(L, X):
     """``X S^-1`` by two triangular solves with the factor L of S (not by the explicit inverse,
     whose rounding, ~eps ||S^-1|| with ||S^-1|| ~ 1e11 near the end, stalls the dual residual)."""
@@ -246,24 +297,21 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
                 rhs += b.adjoint(_dual_step(L, Zi, r, corr, sigma_mu))
             dx = linalg.cho_solve(factor, rhs)
-
-            def recover(dx):
-                dS, dZ = [], []
-                for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
-                    dSi = (b.J @ dx).reshape(b.d, b.d) + r
-                    dS.append(_herm(dSi))
-                    dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
-                return dS, dZ
-
-            dS, dZ = recover(dx)
-            # Iterative refinement against the operator itself, not the rounded M: near the end M
-            # is ill-conditioned (cond 1e12 and more) and the dual residual otherwise stalls at ~3e-8.
-            for _ in range(REFINE):
-                error = rd - sum(b.adjoint(d) for b, d in zip(blocks, dZ))
-                if np.linalg.norm(error) <= 1e-3 * tol * norm_c:
-                    break
-                dx = dx - linalg.cho_solve(factor, error)
-                dS, dZ = recover(dx)
+            dS, dZ = [], []
+            for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
+                dSi = (b.J @ dx).reshape(b.d, b.d) + r
+                dS.append(_herm(dSi))
+                dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
+            # The dual equation A'(dZ) = rd against the operator itself, not the rounded M: near
+            # the end M is ill-conditioned (cond 1e12 and more) and the dual residual otherwise
+            # stalls at ~3e-8.  (dS = F(dx) + rp holds exactly: the primal side needs no refinement.)
+            miss = sum(b.adjoint(d) for b, d in zip(blocks, dZ)) - rd
+            y, dSy, dZy = _refine(blocks, Z, chol, lambda r: linalg.cho_solve(factor, r), miss, REFINE,
+                                  1e-3 * tol * norm_c)
+            if dSy is not None:
+                dx = dx + y
+                dS = [a + b for a, b in zip(dS, dSy)]
+                dZ = [a + b for a, b in zip(dZ, dZy)]
             return dx, dS, dZ
 
         def steps(dS, dZ):
