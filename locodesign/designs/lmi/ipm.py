@@ -40,6 +40,9 @@ STALL = 2            # iterations without progress (worst of gap and residuals d
 PROGRESS = 0.5       # ... before a run within ALMOST * tol stops
 ALMOST = 1e3         # a stalled iterate within ALMOST * tol is "AlmostSolved" (Clarabel's reduced tolerances)
 INFEASIBLE_TOL = 1e-8  # a dual ray is a certificate when |sum tr(F_i Z)| <= this * (-sum tr(F_0 Z))
+NEIGHBOURHOOD = 10.0   # once mu < NEIGHBOURHOOD_FROM mu_0, mu is kept >= NEIGHBOURHOOD (mu_0 / ||rd_0||) ||rd|| ...
+NEIGHBOURHOOD_FROM = 1e-2
+RESPONSIVE = 0.9       # ... while the centring works: ||rd|| fell below RESPONSIVE times its last value
 
 
 @dataclass(frozen=True)
@@ -250,6 +253,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
     gap = rp_norm = rd_norm = np.inf
     best = (np.inf, x, tuple(Z), np.inf, np.inf, np.inf)
     best_it, progress = 0, np.inf
+    mu0 = rd0 = rd_last = None
     it = 0
     for it in range(1, max_iter + 1):
         rp = [b.value(x) - Si for b, Si in zip(blocks, S)]                 # F(x) - S
@@ -261,6 +265,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
         gap = abs(primal - dual) / (1.0 + abs(primal) + abs(dual))
         rp_norm = np.sqrt(sum(b.inner(r, r) for b, r in zip(blocks, rp))) / norm_F0
         rd_norm = np.linalg.norm(rd) / norm_c
+        if mu0 is None:
+            mu0, rd0 = mu, np.linalg.norm(rd)
         if log is not None:
             log(it, {"primal": primal, "dual": dual, "gap": gap, "rp": rp_norm, "rd": rd_norm, "mu": mu})
         if gap <= tol and rp_norm <= tol and rd_norm <= tol:
@@ -325,6 +331,19 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             mu_aff = sum(blk.inner(Si + ap * a, Zi + ad * b)
                          for blk, Si, a, Zi, b in zip(blocks, S, dS, Z, dZ)) / n_total
             sigma = min(1.0, (mu_aff / mu) ** 3)
+            # The neighbourhood of infeasible interior-point methods (Kojima, Megiddo & Mizuno 1993;
+            # Potra & Sheng 1998 for SDP): the dual residual may not lag behind mu.  Past the point
+            # where cond M ~ 1/eps the flat directions of M (Q along its large eigenvectors, on
+            # which the optimum does not depend) are lost to rounding, and whatever dual residual
+            # lies in them then stays: Mehrotra's sigma took mu from 1e-7 to 6e-12 in five steps
+            # while rd stayed at 3e-8 and the gap at 1.7e-6.  Centring until rd has come down with
+            # mu leaves the frozen part at 1e-11.  Not once the residual no longer responds (then
+            # centring is no use), nor early (where it costs steps and nothing freezes).
+            norm_rd = np.linalg.norm(rd)
+            if (mu < NEIGHBOURHOOD_FROM * mu0 and rd0 > 0
+                    and (rd_last is None or norm_rd <= RESPONSIVE * rd_last)):
+                sigma = max(sigma, min(1.0, NEIGHBOURHOOD * (mu0 / rd0) * norm_rd / mu))
+            rd_last = norm_rd
             dx, dS, dZ = direction(sigma * mu, [b @ a for a, b in zip(dS, dZ)])
             ap, ad = steps(dS, dZ)
         except (np.linalg.LinAlgError, ValueError):     # a singular S or Z, or an overflow
