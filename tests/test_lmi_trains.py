@@ -63,12 +63,15 @@ def test_robust_region_on_ten_units_one_engine():
     check_robust_region(10, "head")
 
 
-@pytest.mark.slow
-def test_robust_region_on_twenty_units():
-    # 40 states: the IPM ends with the primal feasible to 1e-13 and the relative gap at ~2e-6 (its
-    # dual residual stalls at 3e-8 with ||S^-1|| ~ 1e11 in the sector blocks): "optimal_inaccurate",
-    # accepted like Clarabel's because the certificate below and the independent check hold.
-    check_robust_region(20, "both", ("optimal", "optimal_inaccurate"))
+@pytest.mark.parametrize("n_units", [5, 10, pytest.param(20, marks=pytest.mark.slow)])
+def test_robust_region_of_the_bench_trains_is_optimal(n_units):
+    # The trains of bench/lmi_trains.py (engines at both ends).  "optimal" is the IPM's "Solved":
+    # relative gap, primal and dual residual all within tol.  At 20 units (40 states) the dual
+    # residual used to stall at 3e-8 and the gap at 2e-6 ("optimal_inaccurate"), until the
+    # directions were refined by GCR and the residual kept in the neighbourhood of mu (ipm.py).
+    d = check_robust_region(n_units, "both")
+    assert d.solver.name.startswith("IPM")
+    assert d.solver.status == "optimal" and d.certificate.passed
 
 
 def test_ipm_and_clarabel_reach_the_same_least_gain():

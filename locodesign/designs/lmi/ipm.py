@@ -18,7 +18,20 @@ with d small sparse products and one GEMM per block, O(n_x d^3) in all, as SDPA 
 SDPT3 form theirs.  A block that is the real form of a Hermitian matrix (the sector LMI)
 is solved as that n x n Hermitian matrix.  Infeasible start (S = Z = I: the problems come
 balanced), Mehrotra predictor-corrector, separate primal and dual step lengths (Todd, Toh
-& Tutuncu 1998), up to REFINE refinements of each direction against the operator.  Infeasibility
+& Tutuncu 1998).
+
+Near the end M is ill-conditioned beyond double precision (cond 1e17 and more for the
+robust region design of a 40-state train, whose M is flat along changes of Q within the
+span of its large eigenvectors: they hardly change any block).  Two things keep the dual
+residual converging with the gap there.  Each direction is refined by up to REFINE steps
+of GCR against the exact operator, with the Cholesky factor of the rounded M as
+preconditioner and the correction of (dx, dS, dZ) accumulated, not recovered from dx
+(SDPT3 refines with a Cholesky-preconditioned symmetric QMR likewise).  And once
+mu < NEIGHBOURHOOD_FROM mu_0, sigma keeps mu >= NEIGHBOURHOOD (mu_0 / ||rd_0||) ||rd||, the
+neighbourhood of infeasible interior-point methods, so that the dual residual has come
+down before the flat directions are lost to rounding (what lies in them then stays).
+Without them that design stopped at rd 3e-8 and gap 2e-6 ("AlmostSolved"); with them it
+is "Solved" (gap 2.3e-9, rd 8e-11, 30 iterations).  Infeasibility
 is a status, not an exception: "PrimalInfeasible" when the dual iterate is a ray
 (``Z >= 0``, ``|sum_j tr(F_ji Z_j)| <= INFEASIBLE_TOL (-sum_j tr(F_j0 Z_j))``); a run
 that ends otherwise is "MaxIterations" or "NumericalError", and the caller
@@ -206,9 +219,9 @@ def _refine(blocks, Z, chol, precondition, r, steps, target):
     The correction is accumulated step by step, never recovered from the corrected dx: that
     recovery repeats the rounding of ``Z dS S^-1`` (~eps ||Z|| ||dS|| ||S^-1||, ||S^-1|| ~ 1e12 at
     the end) at the size of the whole step.  And GCR, not plain refinement with the factor: near
-    the end M has cond 1e17 and more, its rounded factor is wrong by tens of percent in the flat
+    the end M has cond 1e17 and more, the rounded M is off by several percent in its flat
     directions, and x -= M^-1 error contracts by 0.5-0.98 a step where GCR, which minimises the
-    residual over every direction tried so far, gains a factor 10-1000 in as many steps."""
+    residual over every direction tried so far, gains a factor 100 or more in as many steps."""
     m = len(r)
     y, dS, dZ = np.zeros(m), None, None
     basis = []                                   # (q, z, dS(z), dZ(z)) with the q orthonormal
@@ -321,7 +334,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
                 dS.append(_herm(dSi))
                 dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
             # The dual equation A'(dZ) = rd against the operator itself, not the rounded M: near
-            # the end M is ill-conditioned (cond 1e12 and more) and the dual residual otherwise
+            # the end M is ill-conditioned (cond 1e17 and more) and the dual residual otherwise
             # stalls at ~3e-8.  (dS = F(dx) + rp holds exactly: the primal side needs no refinement.)
             miss = sum(b.adjoint(d) for b, d in zip(blocks, dZ)) - rd
             y, dSy, dZy = _refine(blocks, Z, chol, lambda r: linalg.cho_solve(factor, r), miss, REFINE,
@@ -345,12 +358,12 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             sigma = min(1.0, (mu_aff / mu) ** 3)
             # The neighbourhood of infeasible interior-point methods (Kojima, Megiddo & Mizuno 1993;
             # Potra & Sheng 1998 for SDP): the dual residual may not lag behind mu.  Past the point
-            # where cond M ~ 1/eps the flat directions of M (Q along its large eigenvectors, on
-            # which the optimum does not depend) are lost to rounding, and whatever dual residual
-            # lies in them then stays: Mehrotra's sigma took mu from 1e-7 to 6e-12 in five steps
-            # while rd stayed at 3e-8 and the gap at 1.7e-6.  Centring until rd has come down with
-            # mu leaves the frozen part at 1e-11.  Not once the residual no longer responds (then
-            # centring is no use), nor early (where it costs steps and nothing freezes).
+            # where cond M ~ 1/eps the flat directions of M (Q within its large eigenvectors) are
+            # lost to rounding, and whatever dual residual lies in them then stays: Mehrotra's
+            # sigma took mu from 1e-7 to 6e-12 in five steps while rd stayed at 3e-8 and the gap
+            # at 1.7e-6.  Centred until rd has come down with mu, the run ends at rd 8e-11 and
+            # gap 2.3e-9.  Not once the residual no longer responds (then centring is no use),
+            # nor early (where it costs steps and nothing freezes yet).
             norm_rd = np.linalg.norm(rd)
             if (mu < NEIGHBOURHOOD_FROM * mu0 and rd0 > 0
                     and (rd_last is None or norm_rd <= RESPONSIVE * rd_last)):
