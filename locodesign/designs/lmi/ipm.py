@@ -31,7 +31,7 @@ mu < NEIGHBOURHOOD_FROM mu_0, sigma keeps mu >= NEIGHBOURHOOD (mu_0 / ||rd_0||) 
 neighbourhood of infeasible interior-point methods, so that the dual residual has come
 down before the flat directions are lost to rounding (what lies in them then stays).
 Without them that design stopped at rd 3e-8 and gap 2e-6 ("AlmostSolved"); with them it
-is "Solved" (gap 2.3e-9, rd 8e-11, 30 iterations).  Infeasibility
+is "Solved" (gap 2.8e-9, rd 1.9e-10, 30 iterations).  Infeasibility
 is a status, not an exception: "PrimalInfeasible" when the dual iterate is a ray
 (``Z >= 0``, ``|sum_j tr(F_ji Z_j)| <= INFEASIBLE_TOL (-sum_j tr(F_j0 Z_j))``); a run
 that ends otherwise is "MaxIterations" or "NumericalError", and the caller
@@ -47,7 +47,8 @@ import numpy as np
 from scipy import linalg, sparse
 
 STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
-REFINE = 10          # most minimal-residual (GCR) steps that refine each Newton direction
+REFINE = 10          # most minimal-residual (GCR) steps that refine each Newton direction ...
+REFINE_PREDICTOR = 2 # ... and the predictor, which only sets sigma and Mehrotra's correction
 MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
 STALL = 2            # iterations without progress (worst of gap and residuals down by PROGRESS) ...
 PROGRESS = 0.5       # ... before a run within ALMOST * tol stops
@@ -323,7 +324,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             status = "NumericalError"
             break
 
-        def direction(sigma_mu, corrections):
+        def direction(sigma_mu, corrections, refine=REFINE):
             rhs = -rd.copy()
             for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
                 rhs += b.adjoint(_dual_step(L, Zi, r, corr, sigma_mu))
@@ -337,7 +338,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             # the end M is ill-conditioned (cond 1e17 and more) and the dual residual otherwise
             # stalls at ~3e-8.  (dS = F(dx) + rp holds exactly: the primal side needs no refinement.)
             miss = sum(b.adjoint(d) for b, d in zip(blocks, dZ)) - rd
-            y, dSy, dZy = _refine(blocks, Z, chol, lambda r: linalg.cho_solve(factor, r), miss, REFINE,
+            y, dSy, dZy = _refine(blocks, Z, chol, lambda r: linalg.cho_solve(factor, r), miss, refine,
                                   1e-3 * tol * norm_c)
             if dSy is not None:
                 dx = dx + y
@@ -351,7 +352,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             return ap, ad
 
         try:
-            dx, dS, dZ = direction(0.0, [None] * len(blocks))
+            dx, dS, dZ = direction(0.0, [None] * len(blocks), REFINE_PREDICTOR)
             ap, ad = steps(dS, dZ)
             mu_aff = sum(blk.inner(Si + ap * a, Zi + ad * b)
                          for blk, Si, a, Zi, b in zip(blocks, S, dS, Z, dZ)) / n_total
@@ -361,8 +362,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             # where cond M ~ 1/eps the flat directions of M (Q within its large eigenvectors) are
             # lost to rounding, and whatever dual residual lies in them then stays: Mehrotra's
             # sigma took mu from 1e-7 to 6e-12 in five steps while rd stayed at 3e-8 and the gap
-            # at 1.7e-6.  Centred until rd has come down with mu, the run ends at rd 8e-11 and
-            # gap 2.3e-9.  Not once the residual no longer responds (then centring is no use),
+            # at 1.7e-6.  Centred until rd has come down with mu, the run ends at rd 1.9e-10
+            # and gap 2.8e-9.  Not once the residual no longer responds (then centring is no use),
             # nor early (where it costs steps and nothing freezes yet).
             norm_rd = np.linalg.norm(rd)
             if (mu < NEIGHBOURHOOD_FROM * mu0 and rd0 > 0
