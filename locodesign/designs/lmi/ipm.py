@@ -18,7 +18,20 @@ with d small sparse products and one GEMM per block, O(n_x d^3) in all, as SDPA 
 SDPT3 form theirs.  A block that is the real form of a Hermitian matrix (the sector LMI)
 is solved as that n x n Hermitian matrix.  Infeasible start (S = Z = I: the problems come
 balanced), Mehrotra predictor-corrector, separate primal and dual step lengths (Todd, Toh
-& Tutuncu 1998), up to REFINE refinements of each direction against the operator.  Infeasibility
+& Tutuncu 1998).
+
+Near the end M is ill-conditioned beyond double precision (cond 1e17 and more for the
+robust region design of a 40-state train, whose M is flat along changes of Q within the
+span of its large eigenvectors: they hardly change any block).  Two things keep the dual
+residual converging with the gap there.  Each direction is refined by up to REFINE steps
+of GCR against the exact operator, with the Cholesky factor of the rounded M as
+preconditioner and the correction of (dx, dS, dZ) accumulated, not recovered from dx
+(SDPT3 refines with a Cholesky-preconditioned symmetric QMR likewise).  And once
+mu < NEIGHBOURHOOD_FROM mu_0, sigma keeps mu >= NEIGHBOURHOOD (mu_0 / ||rd_0||) ||rd||, the
+neighbourhood of infeasible interior-point methods, so that the dual residual has come
+down before the flat directions are lost to rounding (what lies in them then stays).
+Without them that design stopped at rd 3e-8 and gap 2e-6 ("AlmostSolved"); with them it
+is "Solved" (gap 2.8e-9, rd 1.9e-10, 30 iterations).  Infeasibility
 is a status, not an exception: "PrimalInfeasible" when the dual iterate is a ray
 (``Z >= 0``, ``|sum_j tr(F_ji Z_j)| <= INFEASIBLE_TOL (-sum_j tr(F_j0 Z_j))``); a run
 that ends otherwise is "MaxIterations" or "NumericalError", and the caller
@@ -34,12 +47,16 @@ import numpy as np
 from scipy import linalg, sparse
 
 STEP = 0.9           # fraction of the step to the boundary of the cone (0.98 took 37-82 iterations, 0.9 24-28)
-REFINE = 2           # refinement steps of each Newton direction
+REFINE = 10          # most minimal-residual (GCR) steps that refine each Newton direction ...
+REFINE_PREDICTOR = 2 # ... and the predictor, which only sets sigma and Mehrotra's correction
 MIN_TOL = 1e-9       # tighter asks (the H2 design's 1e-10, meant for Clarabel) are solved to this
 STALL = 2            # iterations without progress (worst of gap and residuals down by PROGRESS) ...
 PROGRESS = 0.5       # ... before a run within ALMOST * tol stops
 ALMOST = 1e3         # a stalled iterate within ALMOST * tol is "AlmostSolved" (Clarabel's reduced tolerances)
 INFEASIBLE_TOL = 1e-8  # a dual ray is a certificate when |sum tr(F_i Z)| <= this * (-sum tr(F_0 Z))
+NEIGHBOURHOOD = 10.0   # once mu < NEIGHBOURHOOD_FROM mu_0, mu is kept >= NEIGHBOURHOOD (mu_0 / ||rd_0||) ||rd|| ...
+NEIGHBOURHOOD_FROM = 1e-2
+RESPONSIVE = 0.9       # ... while the centring works: ||rd|| fell below RESPONSIVE times its last value
 
 
 @dataclass(frozen=True)
@@ -91,6 +108,9 @@ class _Block:
         J = sparse.csc_matrix(J)
         self.J = J
         self.JH = J.conj().T.tocsr()
+        if self.weight == 2.0:
+            # M is real: Re(J^H H) = Re(J)' Re(H) + Im(J)' Im(H), two real products for one complex.
+            self.JrT, self.JiT = (sparse.csr_matrix(part.T) for part in (J.real, J.imag))
         JT = J.T.tocsc()
         self.row_blocks = [JT[:, p * d:(p + 1) * d].tocsr() for p in range(d)]   # J_p^T: (n_x, d) each
         self._work = None
@@ -124,18 +144,27 @@ class _Block:
         layout the last sparse product reads (``(d*d, n_x)``, the unknown's index fastest), so no
         large array is ever transposed: ``U_p = (J_p^T S^-1)^T`` for each block row p of J (a
         sparse product and a transpose small enough for the cache), then one GEMM ``Z [U_1 ...]``.
-        The two (d, d, n_x) work arrays are kept between iterations (no page faults)."""
+        The two (d, d, n_x) work arrays are kept between iterations (no page faults).  A Hermitian
+        block keeps real and imaginary parts apart (``[[Re Z, -Im Z], [Im Z, Re Z]]`` times
+        ``[Re U; Im U]``, the same flops as the complex GEMM) so that only the real part of the
+        last product is formed: 23 ms instead of 28 for a 40 x 40 block of a 40-state train."""
         m, d = self.J.shape[1], self.d
+        if self.weight == 1.0:
+            if self._work is None:
+                self._work = (np.empty((d, d, m)), np.empty((d, d * m)))
+            U, H = self._work
+            for p, Jp in enumerate(self.row_blocks):
+                U[p] = (Jp @ Sinv).T                              # U[p, c, k] = sum_q F_k[p, q] S^-1[q, c]
+            np.matmul(Z, U.reshape(d, d * m), out=H)              # H[r, (c, k)] = (Z F_k S^-1)[r, c]
+            return self.JH @ H.reshape(d * d, m)                  # <F_i, Z F_k S^-1>
         if self._work is None:
-            dtype = np.result_type(Sinv, self.J.dtype)
-            self._work = (np.empty((d, d, m), dtype=dtype), np.empty((d, d * m), dtype=dtype))
+            self._work = (np.empty((2 * d, d, m)), np.empty((2 * d, d * m)))
         U, H = self._work
         for p, Jp in enumerate(self.row_blocks):
-            U[p] = (Jp @ Sinv).T                                  # U[p, c, k] = sum_q F_k[p, q] S^-1[q, c]
-        np.matmul(Z, U.reshape(d, d * m), out=H)                  # H[r, (c, k)] = (Z F_k S^-1)[r, c]
-        M = self.JH @ H.reshape(d * d, m)                         # <F_i, Z F_k S^-1>
-        M = M.real if self.weight == 1.0 else self.weight * M.real
-        return M
+            X = (Jp @ Sinv).T
+            U[p], U[d + p] = X.real, X.imag
+        np.matmul(np.block([[Z.real, -Z.imag], [Z.imag, Z.real]]), U.reshape(2 * d, d * m), out=H)
+        return self.weight * (self.JrT @ H[:d].reshape(d * d, m) + self.JiT @ H[d:].reshape(d * d, m))
 
     def to_real(self, X):
         """The real block of a Hermitian ``A + iB``: ``[[A, -B], [B, A]]`` (X itself when real)."""
@@ -170,6 +199,57 @@ def _dual_step(L, Z, dS, corr, sigma_mu):
     return _right_solve(L, X) - Z
 
 
+def _step_of(blocks, Z, chol, v):
+    """What a step v in x does: ``F(v)`` and ``-(Z F(v) S^-1)`` (Hermitian parts) per block, and
+    ``M v = sum_j A_j'(Z F(v) S^-1)`` (the Schur complement applied exactly, not its rounded factor)."""
+    dS, dZ, Mv = [], [], np.zeros(len(v))
+    for b, Zi, L in zip(blocks, Z, chol):
+        Fv = (b.J @ v).reshape(b.d, b.d)
+        G = _herm(_right_solve(L, Zi @ Fv))
+        dS.append(_herm(Fv))
+        dZ.append(-G)
+        Mv += b.adjoint(G)
+    return dS, dZ, Mv
+
+
+def _refine(blocks, Z, chol, precondition, r, steps, target):
+    """The correction ``(y, dS(y), dZ(y))`` of a direction whose dual equation misses by ``-r``
+    (``r = A'(dZ) - rd``): GCR (Eisenstat, Elman & Schultz 1983) on ``M y = r`` with the exact
+    operator of :func:`_step_of`, preconditioned by the Cholesky factor of the rounded M.
+
+    The correction is accumulated step by step, never recovered from the corrected dx: that
+    recovery repeats the rounding of ``Z dS S^-1`` (~eps ||Z|| ||dS|| ||S^-1||, ||S^-1|| ~ 1e12 at
+    the end) at the size of the whole step.  And GCR, not plain refinement with the factor: near
+    the end M has cond 1e17 and more, the rounded M is off by several percent in its flat
+    directions, and x -= M^-1 error contracts by 0.5-0.98 a step where GCR, which minimises the
+    residual over every direction tried so far, gains a factor 100 or more in as many steps."""
+    m = len(r)
+    y, dS, dZ = np.zeros(m), None, None
+    basis = []                                   # (q, z, dS(z), dZ(z)) with the q orthonormal
+    for _ in range(steps):
+        if np.linalg.norm(r) <= target:
+            break
+        z = precondition(r)
+        dSz, dZz, q = _step_of(blocks, Z, chol, z)
+        for qj, zj, dSj, dZj in basis:           # modified Gram-Schmidt on M z
+            beta = q @ qj
+            q, z = q - beta * qj, z - beta * zj
+            dSz = [a - beta * b for a, b in zip(dSz, dSj)]
+            dZz = [a - beta * b for a, b in zip(dZz, dZj)]
+        norm = np.linalg.norm(q)
+        if not norm > 0:
+            break
+        q, z = q / norm, z / norm
+        dSz, dZz = [a / norm for a in dSz], [a / norm for a in dZz]
+        alpha = q @ r
+        y = y + alpha * z
+        dS = [alpha * a for a in dSz] if dS is None else [a + alpha * b for a, b in zip(dS, dSz)]
+        dZ = [alpha * a for a in dZz] if dZ is None else [a + alpha * b for a, b in zip(dZ, dZz)]
+        r = r - alpha * q
+        basis.append((q, z, dSz, dZz))
+    return y, dS, dZ
+
+
 def _right_solve(L, X):
     """``X S^-1`` by two triangular solves with the factor L of S (not by the explicit inverse,
     whose rounding, ~eps ||S^-1|| with ||S^-1|| ~ 1e11 near the end, stalls the dual residual)."""
@@ -199,6 +279,7 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
     gap = rp_norm = rd_norm = np.inf
     best = (np.inf, x, tuple(Z), np.inf, np.inf, np.inf)
     best_it, progress = 0, np.inf
+    mu0 = rd0 = rd_last = None
     it = 0
     for it in range(1, max_iter + 1):
         rp = [b.value(x) - Si for b, Si in zip(blocks, S)]                 # F(x) - S
@@ -210,6 +291,8 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
         gap = abs(primal - dual) / (1.0 + abs(primal) + abs(dual))
         rp_norm = np.sqrt(sum(b.inner(r, r) for b, r in zip(blocks, rp))) / norm_F0
         rd_norm = np.linalg.norm(rd) / norm_c
+        if mu0 is None:
+            mu0, rd0 = mu, np.linalg.norm(rd)
         if log is not None:
             log(it, {"primal": primal, "dual": dual, "gap": gap, "rp": rp_norm, "rd": rd_norm, "mu": mu})
         if gap <= tol and rp_norm <= tol and rd_norm <= tol:
@@ -241,29 +324,26 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             status = "NumericalError"
             break
 
-        def direction(sigma_mu, corrections):
+        def direction(sigma_mu, corrections, refine=REFINE):
             rhs = -rd.copy()
             for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
                 rhs += b.adjoint(_dual_step(L, Zi, r, corr, sigma_mu))
             dx = linalg.cho_solve(factor, rhs)
-
-            def recover(dx):
-                dS, dZ = [], []
-                for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
-                    dSi = (b.J @ dx).reshape(b.d, b.d) + r
-                    dS.append(_herm(dSi))
-                    dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
-                return dS, dZ
-
-            dS, dZ = recover(dx)
-            # Iterative refinement against the operator itself, not the rounded M: near the end M
-            # is ill-conditioned (cond 1e12 and more) and the dual residual otherwise stalls at ~3e-8.
-            for _ in range(REFINE):
-                error = rd - sum(b.adjoint(d) for b, d in zip(blocks, dZ))
-                if np.linalg.norm(error) <= 1e-3 * tol * norm_c:
-                    break
-                dx = dx - linalg.cho_solve(factor, error)
-                dS, dZ = recover(dx)
+            dS, dZ = [], []
+            for b, Zi, L, r, corr in zip(blocks, Z, chol, rp, corrections):
+                dSi = (b.J @ dx).reshape(b.d, b.d) + r
+                dS.append(_herm(dSi))
+                dZ.append(_herm(_dual_step(L, Zi, dSi, corr, sigma_mu)))
+            # The dual equation A'(dZ) = rd against the operator itself, not the rounded M: near
+            # the end M is ill-conditioned (cond 1e17 and more) and the dual residual otherwise
+            # stalls at ~3e-8.  (dS = F(dx) + rp holds exactly: the primal side needs no refinement.)
+            miss = sum(b.adjoint(d) for b, d in zip(blocks, dZ)) - rd
+            y, dSy, dZy = _refine(blocks, Z, chol, lambda r: linalg.cho_solve(factor, r), miss, refine,
+                                  1e-3 * tol * norm_c)
+            if dSy is not None:
+                dx = dx + y
+                dS = [a + b for a, b in zip(dS, dSy)]
+                dZ = [a + b for a, b in zip(dZ, dZy)]
             return dx, dS, dZ
 
         def steps(dS, dZ):
@@ -272,11 +352,24 @@ def solve(blocks, c, tol: float = 1e-8, max_iter: int = 100, log=None) -> IpmSol
             return ap, ad
 
         try:
-            dx, dS, dZ = direction(0.0, [None] * len(blocks))
+            dx, dS, dZ = direction(0.0, [None] * len(blocks), REFINE_PREDICTOR)
             ap, ad = steps(dS, dZ)
             mu_aff = sum(blk.inner(Si + ap * a, Zi + ad * b)
                          for blk, Si, a, Zi, b in zip(blocks, S, dS, Z, dZ)) / n_total
             sigma = min(1.0, (mu_aff / mu) ** 3)
+            # The neighbourhood of infeasible interior-point methods (Kojima, Megiddo & Mizuno 1993;
+            # Potra & Sheng 1998 for SDP): the dual residual may not lag behind mu.  Past the point
+            # where cond M ~ 1/eps the flat directions of M (Q within its large eigenvectors) are
+            # lost to rounding, and whatever dual residual lies in them then stays: Mehrotra's
+            # sigma took mu from 1e-7 to 6e-12 in five steps while rd stayed at 3e-8 and the gap
+            # at 1.7e-6.  Centred until rd has come down with mu, the run ends at rd 1.9e-10
+            # and gap 2.8e-9.  Not once the residual no longer responds (then centring is no use),
+            # nor early (where it costs steps and nothing freezes yet).
+            norm_rd = np.linalg.norm(rd)
+            if (mu < NEIGHBOURHOOD_FROM * mu0 and rd0 > 0
+                    and (rd_last is None or norm_rd <= RESPONSIVE * rd_last)):
+                sigma = max(sigma, min(1.0, NEIGHBOURHOOD * (mu0 / rd0) * norm_rd / mu))
+            rd_last = norm_rd
             dx, dS, dZ = direction(sigma * mu, [b @ a for a, b in zip(dS, dZ)])
             ap, ad = steps(dS, dZ)
         except (np.linalg.LinAlgError, ValueError):     # a singular S or Z, or an overflow
