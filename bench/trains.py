@@ -5,7 +5,8 @@ and 100 t (loaded) alternating, couplers of 5 MN/m with 50 kN s/m of damping.
 
 - ``lqr_N100_s``: LQR of a 100-unit train (200 states, 2 powered units; the certificate's
   Riccati residual included), against ``lqr_N100_python_control_s``, python-control's ``lqr``
-  on the same A, B, Q, R (target: no slower);
+  on the same A, B, Q, R, both on one BLAS thread (target: no slower); the ``_default_threads``
+  figures are the same two as each runs out of the box;
 - ``evaluate_N100_s``: the common evaluator on that design (responses, metrics, every coupler's
   extremes, Bode and root locus); ``modal_N100_s`` the modal table; ``place_N100_s`` pole
   placement with two inputs (200 poles: its status says whether the poles were reached);
@@ -68,7 +69,14 @@ def lqr_n100(repeat: int = 5) -> dict:
         theirs = median_time(lambda: control.lqr(plant.A, plant.B, Q, R), repeat)
         evaluate = median_time(lambda: ld.evaluate(design), 1)
         modal = median_time(lambda: design.modal_table(plant), repeat)
+    # As each runs out of the box (every core for BLAS): locodesign pins one BLAS thread for its
+    # designs (locodesign/threads.py), python-control does not -- reported beside, not instead.
+    ours_default = median_time(lambda: ld.run_design(plant, spec, problem.box), repeat)
+    theirs_default = median_time(lambda: control.lqr(plant.A, plant.B, Q, R), repeat)
     return {"lqr_N100_s": ours, "lqr_N100_python_control_s": theirs, "lqr_N100_ratio": ours / theirs,
+            "lqr_N100_default_threads_s": ours_default,
+            "lqr_N100_python_control_default_threads_s": theirs_default,
+            "lqr_N100_default_threads_ratio": ours_default / theirs_default,
             "lqr_N100_gain_agreement": float(np.abs(design.K - K_pc).max() / np.abs(K_pc).max()),
             "evaluate_N100_s": evaluate, "modal_N100_s": modal}
 
