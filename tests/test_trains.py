@@ -331,3 +331,61 @@ def test_a_mass_below_a_gram_is_refused(tmp_path, capsys):
     path.write_text("[plant]\nM1 = 50.0\nM2 = 1e-300\n[[design]]\nname = \"o\"\nmethod = \"open-loop\"\n")
     assert main(["eig", str(path)]) == 2
     assert "plant.M2" in capsys.readouterr().err
+
+
+def _long_train(n_units=50):
+    """A 50-unit freight train (100 states: the size from which LQR takes the eigenvector path)."""
+    masses = [120e3] + [(25e3, 100e3)[i % 2] for i in range(n_units - 1)]
+    return ld.Plant(tuple(masses), (5e6,), 0.002, 9.8, (5e4,), (0, n_units // 2))
+
+
+def test_lqr_of_a_long_train_by_the_hamiltonians_eigenvectors_is_python_controls_gain():
+    """From 100 states the Riccati solve takes the stable eigenvectors of the Hamiltonian and the
+    certificate's Lyapunov solve their basis (refined to a backward-stable residual); reference:
+    python-control's lqr (SLICOT sb02md) on the same A, B, Q, R."""
+    import control
+    from locodesign.analysis.riccati import EIGENVECTOR_SOLVER
+    from locodesign.problem import LqrSpec
+
+    plant = _long_train()
+    d = ld.run_design(plant, LqrSpec(name="l", method="lqr", R=1e-6))
+    assert d.ok and d.solver.name == EIGENVECTOR_SOLVER and d.certificate.passed
+    K_ref, _, _ = control.lqr(plant.A, plant.B, np.eye(plant.n_states), 1e-6 * np.eye(plant.n_inputs))
+    assert np.abs(d.K - K_ref).max() / np.abs(K_ref).max() < 1e-8
+    assert d.certificate.checks["gain_residual"] < 1e-8
+
+
+def test_an_eigenvector_gain_that_fails_its_certificate_falls_back_to_schur(monkeypatch):
+    """A wrong eigenvector answer (here: its gain 1 % off) is not returned: sb02md's is."""
+    import control
+    from locodesign.analysis import riccati
+    from locodesign.problem import LqrSpec
+
+    real = riccati.riccati_by_eigenvectors
+
+    def spoiled(A, B, Q, R):
+        K, P, basis = real(A, B, Q, R)
+        return 1.01 * K, P, basis
+
+    monkeypatch.setattr("locodesign.designs.lqr.riccati_by_eigenvectors", spoiled)
+    plant = _long_train()
+    d = ld.run_design(plant, LqrSpec(name="l", method="lqr", R=1e-6))
+    assert d.ok and d.solver.name == riccati.RICCATI_SOLVER
+    K_ref, _, _ = control.lqr(plant.A, plant.B, np.eye(plant.n_states), 1e-6 * np.eye(plant.n_inputs))
+    assert np.abs(d.K - K_ref).max() / np.abs(K_ref).max() < 1e-8
+
+
+def test_the_lyapunov_solve_in_the_eigenvector_basis_equals_schurs():
+    """The certificate's P(K) by the closed loop's eigenvectors, refined, against SLICOT sb03md."""
+    from locodesign.analysis.riccati import lyapunov, riccati_by_eigenvectors
+    from locodesign.designs._riccati_check import _lyapunov_by_basis
+
+    plant = _long_train()
+    A, B = np.asarray(plant.A), np.asarray(plant.B)
+    Q, R = np.eye(plant.n_states), 1e-6 * np.eye(plant.n_inputs)
+    K, _, basis = riccati_by_eigenvectors(A, B, Q, R)
+    Acl, W = A - B @ K, Q + K.T @ R @ K
+    X = _lyapunov_by_basis(Acl, W, basis)
+    ref = lyapunov(Acl, W)
+    assert X is not None
+    assert np.abs(X - ref).max() / np.abs(ref).max() < 1e-9

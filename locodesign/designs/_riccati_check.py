@@ -5,14 +5,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..analysis.modal import matrix_modal_table
-from ..analysis.riccati import lyapunov
+from ..analysis.riccati import lyapunov, lyapunov_in_basis
 from ..design import Certificate
 
 RICCATI_TOL = 1e-6      # relative residuals of the ARE and of K = R^-1 B'P that the certificate accepts
 POLISH_STEPS = 3        # Kleinman steps that may polish a gain that fails the check (quadratic convergence)
 
 
-def riccati_certificate(A, B, Q, R, K) -> Certificate:
+def riccati_certificate(A, B, Q, R, K, basis=None) -> Certificate:
     """Re-check any K against LQR optimality, in numpy.
 
     P is recomputed from K alone (closed-loop Lyapunov equation), then
@@ -21,12 +21,15 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
     Lyapunov's theorem when P > 0 and ``Q + K'RK - |E|_F I > 0`` (both by Cholesky; E the
     residual of the Lyapunov equation): two O(n^3 / 3) factorisations instead of the
     closed-loop eigenvalues (25 ms at 200 states), which are computed only when that
-    proof fails (a singular Q, an unstable loop).
+    proof fails (a singular Q, an unstable loop).  ``basis``, the closed loop's eigenvectors from
+    :func:`~locodesign.analysis.riccati.riccati_by_eigenvectors`, makes the Lyapunov solve
+    cheap; its X is kept only with the residual of a backward-stable solve, else Schur's.
     """
     Acl = A - B @ K
     W = Q + K.T @ R @ K
     try:
-        P = lyapunov(Acl, W)
+        P = _lyapunov_by_basis(Acl, W, basis) if basis is not None else None
+        P = lyapunov(Acl, W) if P is None else P
         proof = _lyapunov_stability(Acl, P, W) if np.all(np.isfinite(P)) else None
     except (np.linalg.LinAlgError, ValueError, ArithmeticError):
         P, proof = None, None
@@ -48,6 +51,23 @@ def riccati_certificate(A, B, Q, R, K) -> Certificate:
                                                      gain_residual=float(gain_residual)), RICCATI_TOL,
                        f"P from the closed-loop Lyapunov equation of K, {how}; residuals of the ARE and of "
                        f"K = R^-1 B'P, relative, each <= {RICCATI_TOL:g}")
+
+
+BACKWARD_TOL = 1e-13     # a Lyapunov solution counts when its residual is this small, relative
+
+
+def _lyapunov_by_basis(Acl, W, basis, refinements: int = 2):
+    """X of ``Acl'X + X Acl + W = 0`` in the eigenvector basis, refined against the residual
+    (each step solves for the correction in the same basis); None unless the residual ends at
+    ``BACKWARD_TOL`` of ``|W| + 2 |Acl| |X|`` -- what a backward-stable solver leaves."""
+    X = lyapunov_in_basis(basis, W)
+    for step in range(refinements + 1):
+        E = Acl.T @ X + X @ Acl + W
+        if np.linalg.norm(E) <= BACKWARD_TOL * (np.linalg.norm(W) + 2 * np.linalg.norm(Acl) * np.linalg.norm(X)):
+            return X
+        if step < refinements:
+            X = X + lyapunov_in_basis(basis, E)
+    return None
 
 
 def _lyapunov_stability(Acl, P, W) -> float | None:

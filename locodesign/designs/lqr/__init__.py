@@ -3,7 +3,9 @@
 Minimise ``int x'Qx + u'Ru dt`` with ``u = -K x``:
 
 - ``solver = "riccati"``: the stabilising solution P of
-  ``A'P + PA - P B R^-1 B'P + Q = 0`` (scipy), ``K = R^-1 B'P``;
+  ``A'P + PA - P B R^-1 B'P + Q = 0`` (SLICOT sb02md, or scipy), ``K = R^-1 B'P``; from
+  100 states first from the stable eigenvectors of the Hamiltonian, kept only when the
+  certificate passes (0.8 of sb02md's time at 200 states), else sb02md;
 - ``solver = "cvxpy"``: the H2 / LMI form of DESIGN.md (Boyd et al. 1994) with
   ``B1 = I``, solved by Clarabel.  Its primal gives ``K = W Q^-1``; the
   multiplier of the Lyapunov inequality is the Riccati ``P`` itself (the dual
@@ -26,7 +28,8 @@ import time
 
 import numpy as np
 
-from ...analysis.riccati import RICCATI_SOLVER, riccati_gain
+from ...analysis.riccati import (EIGENVECTOR_SOLVER, EIGENVECTOR_STATES, RICCATI_SOLVER, riccati_by_eigenvectors,
+                                 riccati_gain)
 from .._riccati_check import kleinman_polish, riccati_certificate
 from ...design import Design, SolverInfo
 from ...model.plant import Plant
@@ -47,7 +50,7 @@ def lqr(plant: Plant, spec, box=None) -> Design:
     if K is None:
         return Design(name=spec.name, method=spec.method, plant=plant, status="failed", solver=solver,
                       message=details.get("message", ""))
-    cert = riccati_certificate(A, B, Q, R, K)
+    cert = details.pop("certificate", None) or riccati_certificate(A, B, Q, R, K)
     K, cert, steps = kleinman_polish(A, B, Q, R, K, cert)
     if steps:   # said: the solver's own gain missed the check, the polished one is what is returned
         details = dict(details, newton_polish_steps=steps)
@@ -60,6 +63,14 @@ def lqr(plant: Plant, spec, box=None) -> Design:
 
 def _by_riccati(A, B, Q, R):
     start = time.perf_counter()
+    if len(A) >= EIGENVECTOR_STATES:   # long trains: the eigenvector path, kept only if it certifies
+        found = riccati_by_eigenvectors(A, B, Q, R)
+        if found is not None:
+            K, P, basis = found
+            cert = riccati_certificate(A, B, Q, R, K, basis)
+            if cert.passed:
+                return K, SolverInfo(EIGENVECTOR_SOLVER, "solved", None, time.perf_counter() - start), \
+                    {"P": P, "certificate": cert}
     K, P = riccati_gain(A, B, Q, R)
     return K, SolverInfo(RICCATI_SOLVER, "solved", None, time.perf_counter() - start), {"P": P}
 
