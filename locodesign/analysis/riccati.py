@@ -8,6 +8,7 @@ python-control) when installed, else scipy.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -58,6 +59,7 @@ class StableBasis:
     U: np.ndarray
     values: np.ndarray
     n_real: int
+    lu_of_transpose: tuple       # scipy's LU of U', factored once for P and every Lyapunov solve
 
 
 def riccati_by_eigenvectors(A, B, Q, R) -> tuple[np.ndarray, np.ndarray, StableBasis] | None:
@@ -82,12 +84,15 @@ def riccati_by_eigenvectors(A, B, Q, R) -> tuple[np.ndarray, np.ndarray, StableB
     U[:, :n_real] = V[:, real].real
     U[:, n_real::2], U[:, n_real + 1::2] = pairs.real, pairs.imag
     values = np.concatenate([w[real].real.astype(complex), np.column_stack([w[~real], w[~real].conj()]).ravel()])
-    try:
-        P = np.linalg.solve(U[:n].T, U[n:].T).T                          # P = U2 U1^-1
-    except np.linalg.LinAlgError:
+    U1 = U[:n].copy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", linalg.LinAlgWarning)      # a singular U1 shows as non-finite P
+        lu = linalg.lu_factor(U1.T, check_finite=False)
+        P = linalg.lu_solve(lu, U[n:].T, check_finite=False).T       # P = U2 U1^-1
+    if not np.all(np.isfinite(P)):
         return None
     P = 0.5 * (P + P.T)
-    return np.linalg.solve(R, B.T @ P), P, StableBasis(U[:n].copy(), values, n_real)
+    return np.linalg.solve(R, B.T @ P), P, StableBasis(U1, values, n_real, lu)
 
 
 def lyapunov_in_basis(basis: StableBasis, W) -> np.ndarray:
@@ -112,7 +117,7 @@ def lyapunov_in_basis(basis: StableBasis, W) -> np.ndarray:
     Cc = times_S(times_S(C).conj().T).conj().T                          # S^H C S
     Yc = -Cc / (d.conj()[:, None] + d[None, :])
     Y = times_S_inv(times_S_inv(Yc).conj().T).conj().T.real            # S^-H Yc S^-1
-    lu = linalg.lu_factor(U.T)
+    lu = basis.lu_of_transpose
     X = linalg.lu_solve(lu, linalg.lu_solve(lu, Y.T).T)                 # U^-T Y U^-1
     return 0.5 * (X + X.T)
 

@@ -14,6 +14,7 @@ trains use numpy's batched ``eigvals``.  All are checked against
 from __future__ import annotations
 
 import numpy as np
+from numpy.polynomial.chebyshev import chebvander
 
 
 def char_poly4(M: np.ndarray) -> np.ndarray:
@@ -110,8 +111,6 @@ class CharPolyGrid:
     """
 
     def __init__(self, plant, K: np.ndarray, mu_range: tuple[float, float], k_range: tuple[float, float]):
-        from numpy.polynomial.chebyshev import chebvander
-
         n = plant.n_states
         self.n = n
         self.mu_range, self.k_range = mu_range, k_range
@@ -135,8 +134,6 @@ class CharPolyGrid:
         return 0.5 * (lo + hi) + 0.5 * (hi - lo) * t
 
     def _bases(self, mus, ks):
-        from numpy.polynomial.chebyshev import chebvander
-
         return (chebvander(self._scale(mus, self.mu_range), self.degrees[0]),
                 chebvander(self._scale(ks, self.k_range), self.degrees[1]))
 
