@@ -157,14 +157,20 @@ def draw_per_design(evaluations, kind: str, title: str):
         ax_f.set_ylabel(f"{label(ev)}\nF (N)", fontsize=8)
         ax_d.set_ylabel("x1 - x2 (m)", fontsize=8)
         ax_v.set_ylabel("v1 (m/s)", fontsize=8)
-        for ax in (ax_f, ax_d, ax_v):
-            ax.grid(True, alpha=0.3)
-            ax.tick_params(labelsize=8)
-    axes[0, 0].set_title("force (limits dashed)")
-    axes[0, 1].set_title("coupler deflection (limit dashed)")
-    axes[0, 2].set_title("engine speed (v_ref dotted)")
+    return _finish_rows(fig, axes, ("force (limits dashed)", "coupler deflection (limit dashed)",
+                                    "engine speed (v_ref dotted)"), "t (s)", title)
+
+
+def _finish_rows(fig, axes, column_titles, xlabel: str, title: str):
+    """The common finish of a one-row-per-design figure: light grids and small ticks on every
+    panel, a title over each column, the x label under the last row."""
+    for ax in axes.flat:
+        ax.grid(True, alpha=0.3)
+        ax.tick_params(labelsize=8)
+    for ax, column in zip(axes[0], column_titles):
+        ax.set_title(column)
     for ax in axes[-1]:
-        ax.set_xlabel("t (s)")
+        ax.set_xlabel(xlabel)
     fig.suptitle(title)
     return fig
 
@@ -475,16 +481,8 @@ def draw_route_each(evaluations, route: dict, title: str = "Each design along th
         ax_v.set_ylabel(f"{label(ev)}\n({plot_label(ev.route.status)})\nv (m/s)", fontsize=8)
         ax_f.set_ylabel("F (N)", fontsize=8)
         ax_c.set_ylabel("coupler force (N)", fontsize=8)
-        for ax in (ax_v, ax_f, ax_c):
-            ax.grid(True, alpha=0.3)
-            ax.tick_params(labelsize=8)
-    axes[0, 0].set_title("speed of every unit (engine thick; limits dashed)")
-    axes[0, 1].set_title("traction")
-    axes[0, 2].set_title("force in every coupler (tension +)")
-    for ax in axes[-1]:
-        ax.set_xlabel("engine position (m)")
-    fig.suptitle(title)
-    return fig
+    return _finish_rows(fig, axes, ("speed of every unit (engine thick; limits dashed)", "traction",
+                                    "force in every coupler (tension +)"), "engine position (m)", title)
 
 
 def route_each_figure(evaluations, route: dict, path, title: str = "Each design along the route") -> Path | None:
